@@ -12,30 +12,16 @@ steps, with the baselines and the paper's number as lines) and ``NAME.md`` (the 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import shutil
 from pathlib import Path
 
-import numpy as np
-
-from mjnav import evaluate
+from mjnav import curves, evaluate
 
 OUT = Path(__file__).parent / "results" / "learning"
 # Dhiman et al. 2018 on map 127, static goal and spawn, after tens of millions of steps.
 PAPER = {"reward": 111.0, "goals": 11.2}
-
-
-def _curve(progress: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    steps, rewards, goals = [], [], []
-    with open(progress) as f:
-        for row in csv.DictReader(f):
-            if row["episode_reward"]:
-                steps.append(int(row["step"]))
-                rewards.append(float(row["episode_reward"]))
-                goals.append(float(row["goals"]))
-    return np.array(steps), np.array(rewards), np.array(goals)
 
 
 def _plot(run: Path, rows: dict[str, dict], path: Path) -> None:
@@ -44,15 +30,13 @@ def _plot(run: Path, rows: dict[str, dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    steps, rewards, goals = _curve(run / "progress.csv")
+    c = curves.read_curve(run / "progress.csv")
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for ax, values, key, label in ((axes[0], rewards, "reward", "episode reward"),
-                                   (axes[1], goals, "goals", "goals per episode")):
-        ax.plot(steps, values, color="tab:blue", alpha=0.35, lw=1)
-        if len(values) >= 5:
-            k = max(5, len(values) // 15)
-            smooth = np.convolve(values, np.ones(k) / k, mode="valid")
-            ax.plot(steps[k - 1:], smooth, color="tab:blue", lw=2, label="NavA3C+D1D2L (training)")
+    for ax, values, key, label in ((axes[0], c.reward, "reward", "episode reward"),
+                                   (axes[1], c.goals, "goals", "goals per episode")):
+        ax.plot(c.steps, values, color="tab:blue", alpha=0.35, lw=1)
+        ax.plot(*curves.smoothed(c.steps, values), color="tab:blue", lw=2,
+                label="NavA3C+D1D2L (training)")
         for name, style in (("random", ":"), ("oracle", "--"), ("nav_a3c", "-.")):
             if name in rows and not math.isnan(float(rows[name][key])):
                 ax.axhline(float(rows[name][key]), ls=style, color="k" if name != "nav_a3c" else "tab:red",
@@ -88,9 +72,9 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     shutil.copy(args.run / "progress.csv", OUT / f"{args.run.name}_progress.csv")
     _plot(args.run, rows, OUT / f"{args.run.name}_curve.png")
-    steps, rewards, _ = _curve(args.run / "progress.csv")
+    trained = curves.read_curve(args.run / "progress.csv").last_step
     lines = [f"# {args.run.name}: {task}, map {map_id} of {map_set}", "",
-             f"Trained for {int(steps[-1]) if len(steps) else 0} agent steps "
+             f"Trained for {trained} agent steps "
              f"({config['workers']} Hogwild workers, {config['image_size']}x{config['image_size']} RGB, "
              f"lr {config['lr']}); evaluated for {args.episodes} episodes of 1200 steps, apples on "
              f"{config['apple_prob']:.0%} of the candidate cells, sampled actions.", "",

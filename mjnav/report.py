@@ -49,6 +49,7 @@ from mjnav.experiments import (ATTENTION_FILE, LEARNER, PRESET_FILE, RANDOM_MAP_
 
 REPORT_DIR, REPORT_FILE = "report", "report.md"
 FIG_STAGES, FIG_UNSEEN = "fig4_stages.png", "fig5_unseen_maps.png"
+FIG_TRAINING = "training_curves.png"
 STRIP_STEPS, STRIP_EVERY = 160, 20   # Attention strips: 8 frames, every 20 steps.
 STRIP_SCALE = 4                      # Nearest-neighbour upscaling of the strips' frames.
 PAPER_AGENT = "paper: NavA3C+D1D2L"
@@ -261,7 +262,7 @@ def _header(res: Results) -> list[str]:
     if p.description:
         lines += [f"> {p.description}", ""]
     lines += [
-        f"Results directory: `{res.root.resolve()}`.", "",
+        f"Results directory: `{res.root}`.", "",
         f"* Agent: `{p.agent}`"
         + (" (NavA3C+D1D2L trained with A3C)" if p.agent == LEARNER else " (evaluated only)")
         + f"; baselines: {', '.join(f'`{b}`' for b in p.baselines) or 'none'}; seeds: "
@@ -664,6 +665,83 @@ def _figure_strip(strip, job: dict, every: int, path: Path) -> None:
     _save_figure(fig, path)
 
 
+def _learner_curves(res: Results) -> list[tuple]:
+    """``(trial, Curve)`` for each training trial whose ``progress.csv`` exists, in grid order."""
+    from mjnav import curves
+
+    found = []
+    for t in res.trials:
+        path = experiments.trial_dir(res.root, t.id) / "train" / "progress.csv"
+        if t.train is not None and path.is_file():
+            found.append((t, curves.read_curve(path)))
+    return found
+
+
+def _model_label(train) -> str:
+    """The model a TrainSpec trains, in the paper's words: its map, or how many maps."""
+    if train.stage == RANDOM_MAP_STAGE:
+        n = len(train.map_ids)
+        return f"{n} map{'s' if n != 1 else ''}"
+    return f"map {train.map_ids[0]}"
+
+
+def _section_training(res: Results, out: Path, figures: list[str]) -> list[str]:
+    lines = ["## Training curves", ""]
+    if res.preset.agent != LEARNER:
+        return lines + [f"*Skipped: the agent `{res.preset.agent}` is not trained.*", ""]
+    found = _learner_curves(res)
+    if not found:
+        return lines + ["*Skipped: no training run has logged progress yet.*", ""]
+    table = []
+    for t, c in found:
+        done = res.status.get(t.id, {}).get("status") == "done"
+        table.append([experiments.stage_number(t.train.stage), _model_label(t.train), t.seed,
+                      f"{c.last_step:,} of {t.train.steps:,}" + ("" if done else " (running)"),
+                      f"{c.wall_time / 60:.1f}", fmt(c.steps_per_s, 0), len(c.steps),
+                      fmt(c.final("reward")), fmt(c.final("goals"))])
+    lines += ["The learner's training runs (`trials/ID/train/progress.csv`): episode reward and "
+              "goals while training (apples and textures as in the preset's `[train]`, sampled "
+              "actions), so they differ from the evaluation tables above. *Final* is the mean "
+              "over the last 20% of the logged intervals.", "",
+              md_table(("Stage", "Model", "Seed", "Agent steps", "Minutes", "Steps/s",
+                        "Intervals with episodes", "Final reward", "Final goals"), table), ""]
+    if not any(len(c.steps) for _, c in found):
+        return lines + ["*No training episode has ended yet: no curve to draw.*", ""]
+    _figure_training(found, out / FIG_TRAINING)
+    figures.append(FIG_TRAINING)
+    lines += [f"![Training curves]({FIG_TRAINING})", "",
+              f"*{FIG_TRAINING}: episode reward while training against agent steps, one panel "
+              f"per stage and one line per model (moving average; the raw intervals faint).*", ""]
+    return lines
+
+
+def _figure_training(found: Sequence[tuple], path: Path) -> None:
+    from mjnav import curves
+
+    by_stage = _group_by(found, lambda tc: experiments.stage_number(tc[0].train.stage))
+    stages = sorted(by_stage)
+    fig = _new_figure(0.6 + 3.6 * len(stages), 3.4)
+    axes = fig.subplots(1, len(stages), squeeze=False)[0]
+    for ax, stage in zip(axes, stages):
+        several_seeds = len({t.seed for t, _ in by_stage[stage]}) > 1
+        for i, (t, c) in enumerate(by_stage[stage]):
+            if not len(c.steps):
+                continue
+            colour = f"C{i % 10}"
+            ax.plot(c.steps, c.reward, color=colour, alpha=0.25, linewidth=0.8)
+            xs, ys = curves.smoothed(c.steps, c.reward)
+            ax.plot(xs, ys, color=colour, linewidth=1.8,
+                    label=_model_label(t.train) + (f", seed {t.seed}" if several_seeds else ""))
+        ax.set_title(f"stage {stage}", fontsize=10)
+        ax.set_xlabel("agent steps", fontsize=9)
+        ax.tick_params(labelsize=8)
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel("episode reward (training)", fontsize=9)
+    fig.suptitle("NavA3C+D1D2L training curves", fontsize=11)
+    fig.tight_layout()
+    _save_figure(fig, path)
+
+
 # ----------------------------------------------------------------------------------------------
 # The report
 # ----------------------------------------------------------------------------------------------
@@ -683,6 +761,7 @@ def write_report(results_dir, attention: bool = True) -> Path:
     lines += _section_unseen(res, out, figures)
     lines += _section_planning(res)
     lines += _section_attention(res, out, figures, attention)
+    lines += _section_training(res, out, figures)
     lines += ["---", f"Written by `mjnav report` from `{SUMMARY_FILE}` ({len(res.rows)} rows), "
               f"`{TRIALS_DIR}/*/result.json` and `{ATTENTION_FILE}`; figures: "
               + (", ".join(f"`{f}`" for f in figures) or "none") + "."]

@@ -127,6 +127,22 @@ def test_numbers_come_from_summary_csv(results, written):
     assert re.search(rf"\| square \| both \| oracle \| [^|]+ \| 2 \| {n} \| {mean:.2f}", text)
 
 
+def test_training_section_lists_each_model_from_its_progress_csv(results, written):
+    from mjnav import curves
+
+    _, text = written
+    section = _section(text, "## Training curves")
+    learners = [t for t in experiments.expand(experiments.parse_preset(PRESET))
+                if t.train is not None]
+    assert len(learners) == 2  # Stage 1 on map 127; the random-map stage on 1 map.
+    for t, model in zip(learners, ("map 127", "1 map")):
+        c = curves.read_curve(experiments.trial_dir(results, t.id) / "train" / "progress.csv")
+        assert c.last_step >= 100
+        stage = experiments.stage_number(t.train.stage)
+        assert f"| {stage} | {model} | 0 | {c.last_step:,} of 100 | {c.wall_time / 60:.1f} |" \
+            in section
+
+
 def test_figures_are_valid_pngs(results, written):
     path, text = written
     names = re.findall(r"!\[[^]]*\]\(([^)]+\.png)\)", text)
