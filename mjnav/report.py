@@ -17,7 +17,10 @@ in ``ROOT/report/`` (every file atomically):
   horizontal lines, the paper's curve dashed;
 * ``attention_LABEL.png`` (study 4, Figure 6): the attention strips of :mod:`mjnav.attention`
   for each strip of ``attention.json`` whose checkpoint exists, plus the same model on an unseen
-  map (the first test map of study 2, or map 1 of ``09x09-testing``).
+  map (the first test map of study 2, or map 1 of ``09x09-testing``);
+* ``training_curves.png``: each trained model's episode reward against agent steps (from its
+  ``trials/ID/train/progress.csv``, :mod:`mjnav.curves`), one panel per stage, beside a table
+  of steps, minutes, steps/s and the final training reward.
 
 PNG files of an earlier report in ``ROOT/report/`` that this one does not write are removed.
 
