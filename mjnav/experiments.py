@@ -1025,7 +1025,7 @@ def run_suite(preset, root, backend=None, log: Callable[[str], None] | None = No
                       "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
                       "backend": backend.describe(), "spec": trial.spec()}
             atomic_write_text(trial_dir(root, trial.id) / RESULT_FILE,
-                          json.dumps(record, indent=2) + "\n")
+                              json.dumps(record, indent=2) + "\n")
             results[trial.id] = record
             _write_outputs(root, trials, results)
             progress = (f"{count('done')}/{total} done, {count('failed')} failed, "

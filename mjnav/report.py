@@ -312,12 +312,18 @@ def _study_intro(res: Results, rows: Sequence[dict], what: str) -> str:
             f"{res.preset.episode_steps} steps per map.")
 
 
-def _stage_row(label: str, rs: Sequence[dict]) -> list[str]:
-    return [label, _steps(rs), str(len({(r['map_id'], r['seed']) for r in rs})), _episodes(rs),
+def _metric_cells(rs: Sequence[dict]) -> list[str]:
+    """One agent's cells shared by the study 1 and 2 tables: train steps, maps, episodes per
+    map, reward, goals, latency 1:>1, latency (per episode), DI."""
+    return [_steps(rs), str(len({(r["map_id"], r["seed"]) for r in rs})), _episodes(rs),
             fmt_pm(*pooled(rs, "reward")[:2]), fmt_pm(*pooled(rs, "goals")[:2]),
             fmt(map_mean(rs, "latency_rom")), fmt_pm(*pooled(rs, "latency")[:2]),
-            fmt_pm(*pooled(rs, "di")[:2]), fmt(map_median(rs, "di_manhattan")),
-            fmt_pm(*pooled(rs, "spl")[:2])]
+            fmt_pm(*pooled(rs, "di")[:2])]
+
+
+def _stage_row(label: str, rs: Sequence[dict]) -> list[str]:
+    return ([label] + _metric_cells(rs)
+            + [fmt(map_median(rs, "di_manhattan")), fmt_pm(*pooled(rs, "spl")[:2])])
 
 
 def _section_stages(res: Results, out: Path, figures: list[str]) -> list[str]:
@@ -465,11 +471,8 @@ def _section_unseen(res: Results, out: Path, figures: list[str]) -> list[str]:
                           fmt(p["di"])])
         for agent in _agents(groups[(k, variant)]):
             rs = [r for r in groups[(k, variant)] if r["agent"] == agent]
-            table.append([fmt(k), _variant_label(variant), agent, _steps(rs),
-                          len({(r["map_id"], r["seed"]) for r in rs}), _episodes(rs),
-                          fmt_pm(*pooled(rs, "reward")[:2]), fmt_pm(*pooled(rs, "goals")[:2]),
-                          fmt(map_mean(rs, "latency_rom")), fmt_pm(*pooled(rs, "latency")[:2]),
-                          fmt_pm(*pooled(rs, "di")[:2]), fmt_pm(*pooled(rs, "di_manhattan")[:2])])
+            table.append([fmt(k), _variant_label(variant), agent] + _metric_cells(rs)
+                         + [fmt_pm(*pooled(rs, "di_manhattan")[:2])])
     missing = [k for k in ref if k.isdigit() and int(k) not in shown_paper]
     lines += [md_table(header, table), ""]
     if missing:
