@@ -1,12 +1,17 @@
-"""NavA3C+D1D2L's learning evidence: the curve of a training run and its evaluation beside baselines.
+"""NavA3C+D1D2L's learning evidence: training curves of one or more runs (seeds) and their evaluation.
 
-    python benchmarks/learning_curve.py runs/map127_static [--episodes 20] [--workers 2]
+    python benchmarks/learning_curve.py runs/map127_s0 [runs/map127_s1 ...] --name map127_stage1 \\
+        [--episodes 20] [--workers 2] [--target reward=100 | --target goals_vs_oracle=0.65]
 
-Reads ``RUN/progress.csv`` and ``RUN/checkpoint.pt``; evaluates the checkpoint, the random agent
-and the oracle with :mod:`mjnav.evaluate` on the run's own map and stage (same seeds, so the
-three face the same goals and spawns); writes into ``benchmarks/results/learning/``:
-``NAME_progress.csv`` (a copy), ``NAME_curve.png`` (episode reward and goals against agent
-steps, with the baselines and the paper's number as lines) and ``NAME.md`` (the table).
+Every run must train the same stage and map.  Each run's ``checkpoint.pt`` is evaluated with
+:mod:`mjnav.evaluate` on the run's own stage and map, **apples off** (the paper's evaluation),
+sampled actions, for ``--episodes`` episodes; so are the random agent and the privileged oracle,
+with the same seeds, so all face the same goals and spawns and ``goals / oracle`` is a paired
+ratio.  Writes into ``benchmarks/results/learning/``: ``NAME_SEED_progress.csv`` (copies),
+``NAME_curve.png`` (episode reward and goals against agent steps, every seed, with the
+evaluations and the paper's number as lines) and ``NAME.md`` (the table, the median over seeds,
+the target check and the commands).  Latency 1:>1 is the paper's ratio of means with a bootstrap
+95% interval over episodes.
 """
 
 from __future__ import annotations
@@ -15,78 +20,159 @@ import argparse
 import json
 import math
 import shutil
+import statistics
+import sys
 from pathlib import Path
 
-from mjnav import curves, evaluate
+import numpy as np
+
+from mjnav import curves, evaluate, metrics, paper
 
 OUT = Path(__file__).parent / "results" / "learning"
-# Dhiman et al. 2018 on map 127, static goal and spawn, after tens of millions of steps.
-PAPER = {"reward": 111.0, "goals": 11.2}
+STAGE_NUMBER = {"static_goal_static_spawn_static_map": 1, "static_goal_random_spawn_static_map": 2,
+                "random_goal_static_spawn_static_map": 3, "random_goal_random_spawn_static_map": 4,
+                "random_goal_random_spawn_random_map": 5}
 
 
-def _plot(run: Path, rows: dict[str, dict], path: Path) -> None:
+def _paper_row(task: str) -> dict | None:
+    """The paper's NavA3C+D1D2L numbers for this stage: means over its ten static-map maps."""
+    return paper.results()["stages"].get(task)
+
+
+def _latency_ci(records: list[dict], seed: int = 0) -> tuple[float, float, float]:
+    """The paper's Latency 1:>1 (ratio of means) and its bootstrap 95% interval over episodes."""
+    hits = [r["hit_steps"] for r in records]
+    value = metrics.latency_ratio_of_means(hits)
+    rng = np.random.default_rng(seed)
+    draws = [metrics.latency_ratio_of_means([hits[i] for i in rng.integers(len(hits), size=len(hits))])
+             for _ in range(1000)]
+    draws = [d for d in draws if math.isfinite(d)]
+    if not draws:
+        return value, math.nan, math.nan
+    return value, float(np.percentile(draws, 2.5)), float(np.percentile(draws, 97.5))
+
+
+def _evaluate(agent: str, config: dict, episodes: int, workers: int, out: Path) -> dict:
+    """One agent's summary row, plus the latency interval, on the run's stage and map."""
+    kwargs = {"image_size": config["image_size"], "apple_prob": 0.0, **config.get("task_kwargs", {})}
+    (row,) = evaluate.evaluate(agent, config["task"], config["map_set"], [config["map_id"]], episodes,
+                               out, workers=workers, task_kwargs=kwargs)
+    records = evaluate.read_records(out / evaluate.EPISODES_FILE)
+    row = dict(row)
+    row["latency_rom"], row["latency_lo"], row["latency_hi"] = _latency_ci(records)
+    return row
+
+
+def _plot(runs: list[Path], rows: dict[str, dict], name: str, paper_row: dict | None, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    c = curves.read_curve(run / "progress.csv")
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for ax, values, key, label in ((axes[0], c.reward, "reward", "episode reward"),
-                                   (axes[1], c.goals, "goals", "goals per episode")):
-        ax.plot(c.steps, values, color="tab:blue", alpha=0.35, lw=1)
-        ax.plot(*curves.smoothed(c.steps, values), color="tab:blue", lw=2,
-                label="NavA3C+D1D2L (training)")
-        for name, style in (("random", ":"), ("oracle", "--"), ("nav_a3c", "-.")):
-            if name in rows and not math.isnan(float(rows[name][key])):
-                ax.axhline(float(rows[name][key]), ls=style, color="k" if name != "nav_a3c" else "tab:red",
-                           lw=1, label=f"{name} (evaluation)")
-        ax.axhline(PAPER[key], color="tab:green", lw=1, ls="--", label="paper, tens of millions of steps")
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, key, label in ((axes[0], "reward", "episode reward"), (axes[1], "goals", "goals per episode")):
+        for i, run in enumerate(runs):
+            c = curves.read_curve(run / "progress.csv")
+            values = c.reward if key == "reward" else c.goals
+            ax.plot(c.steps, values, color=colours[i % len(colours)], alpha=0.25, lw=1)
+            ax.plot(*curves.smoothed(c.steps, values), color=colours[i % len(colours)], lw=2,
+                    label=f"{run.name} (training, apples on)")
+        for agent, style in (("random", ":"), ("oracle", "--")):
+            ax.axhline(float(rows[agent][key]), ls=style, color="k", lw=1, label=f"{agent} (evaluation)")
+        if paper_row is not None and key in paper_row:
+            ax.axhline(float(paper_row[key]), color="tab:green", lw=1, ls="--",
+                       label="paper NavA3C+D1D2L, mean of its 10 maps")
         ax.set_xlabel("agent steps")
         ax.set_title(label)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"{run.name}: learning curve")
+    fig.suptitle(f"{name}: learning curves")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
+def _fmt(x, digits=2) -> str:
+    x = float(x)
+    return "–" if not math.isfinite(x) else f"{x:.{digits}f}"
+
+
 def main() -> None:
-    """Evaluates the run's checkpoint and the two reference agents, then writes the files."""
+    """Evaluates every run's checkpoint beside the random agent and the oracle, then writes the files."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run", type=Path)
+    parser.add_argument("runs", type=Path, nargs="+", help="run directories of `mjnav train` (one per seed)")
+    parser.add_argument("--name", required=True, help="name of the result files, e.g. map127_stage1")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--evals", type=Path, default=Path("results/learning"))
+    parser.add_argument("--target", default=None, metavar="METRIC=VALUE",
+                        help="reward=100 or goals_vs_oracle=0.65: checked on the median over seeds")
     args = parser.parse_args()
-    config = json.loads((args.run / "config.json").read_text())
-    task, map_set, map_id = config["task"], config["map_set"], config["map_id"]
-    task_kwargs = {"image_size": config["image_size"], "apple_prob": config["apple_prob"]}
-    rows = {}
-    for name, agent in (("nav_a3c", str(args.run / "checkpoint.pt")), ("random", "random"),
-                        ("oracle", "oracle")):
-        (row,) = evaluate.evaluate(agent, task, map_set, [map_id], args.episodes,
-                                   args.evals / args.run.name / name, workers=args.workers,
-                                   task_kwargs=task_kwargs)
-        rows[name] = row
+
+    configs = [json.loads((run / "config.json").read_text()) for run in args.runs]
+    key = {(c["task"], c["map_set"], c["map_id"]) for c in configs}
+    if len(key) != 1:
+        sys.exit(f"the runs train different stages or maps: {sorted(key)}")
+    config = configs[0]
+    rows = {agent: _evaluate(agent, config, args.episodes, args.workers, args.evals / args.name / agent)
+            for agent in ("random", "oracle")}
+    learned = []
+    for run, cfg in zip(args.runs, configs):
+        row = _evaluate(str(run / "checkpoint.pt"), cfg, args.episodes, args.workers,
+                        args.evals / args.name / run.name)
+        row["run"], row["seed"] = run.name, cfg["seed"]
+        row["trained_steps"] = curves.read_curve(run / "progress.csv").last_step
+        row["goals_vs_oracle"] = float(row["goals"]) / float(rows["oracle"]["goals"])
+        learned.append(row)
+
     OUT.mkdir(parents=True, exist_ok=True)
-    shutil.copy(args.run / "progress.csv", OUT / f"{args.run.name}_progress.csv")
-    _plot(args.run, rows, OUT / f"{args.run.name}_curve.png")
-    trained = curves.read_curve(args.run / "progress.csv").last_step
-    lines = [f"# {args.run.name}: {task}, map {map_id} of {map_set}", "",
-             f"Trained for {trained} agent steps "
-             f"({config['workers']} Hogwild workers, {config['image_size']}x{config['image_size']} RGB, "
-             f"lr {config['lr']}); evaluated for {args.episodes} episodes of 1200 steps, apples on "
-             f"{config['apple_prob']:.0%} of the candidate cells, sampled actions.", "",
-             f"![curve]({args.run.name}_curve.png)", "",
-             "| agent | reward | goals | latency 1:>1 | DI | SPL |", "|---|---|---|---|---|---|"]
-    for name, r in rows.items():
-        lines.append(f"| {name} | {float(r['reward']):.1f} ± {float(r['reward_std']):.1f} | "
-                     f"{float(r['goals']):.1f} | {float(r['latency_rom']):.2f} | {float(r['di']):.2f} | "
-                     f"{float(r['spl']):.2f} |")
-    lines += [f"| paper (NavA3C+D1D2L, DeepMind Lab) | {PAPER['reward']:.0f} | {PAPER['goals']} | | | |", "",
-              f"Regenerate: `python benchmarks/learning_curve.py {args.run} --episodes {args.episodes}`", ""]
-    (OUT / f"{args.run.name}.md").write_text("\n".join(lines))
+    for run, cfg in zip(args.runs, configs):
+        shutil.copy(run / "progress.csv", OUT / f"{args.name}_seed{cfg['seed']}_progress.csv")
+    stage = STAGE_NUMBER[config["task"]]
+    paper_row = _paper_row(config["task"])
+    _plot(args.runs, rows, args.name, paper_row, OUT / f"{args.name}_curve.png")
+
+    head = ("| agent | steps | reward | goals | goals / oracle | latency 1:>1 [95% CI] | DI | SPL |\n"
+            "|---|---|---|---|---|---|---|---|")
+    lines = [f"# {args.name}: stage {stage} ({config['task']}), map {config['map_id']} of {config['map_set']}",
+             "",
+             f"Trained with `mjnav train` ({config['workers']} Hogwild workers x "
+             f"{config['envs_per_worker']} environments, {config['image_size']}x{config['image_size']} RGB, "
+             f"apples {config['apple_prob']:.0%} while training); evaluated with apples off, "
+             f"{args.episodes} episodes of 1200 steps, sampled actions, the same episode seeds for every agent.",
+             "", f"![curves]({args.name}_curve.png)", "", head]
+
+    def line(label, steps, r):
+        ratio = float(r["goals"]) / float(rows["oracle"]["goals"])
+        return (f"| {label} | {steps} | {_fmt(r['reward'], 1)} ± {_fmt(r['reward_std'], 1)} | "
+                f"{_fmt(r['goals'], 1)} | {_fmt(ratio)} | {_fmt(r['latency_rom'])} "
+                f"[{_fmt(r['latency_lo'])}, {_fmt(r['latency_hi'])}] | {_fmt(r['di'])} | {_fmt(r['spl'])} |")
+
+    for r in learned:
+        lines.append(line(f"NavA3C+D1D2L seed {r['seed']}", r["trained_steps"], r))
+    medians = {m: statistics.median(float(r[m]) for r in learned) for m in ("reward", "goals", "goals_vs_oracle")}
+    if len(learned) > 1:
+        lines.append(f"| **median of {len(learned)} seeds** | | {medians['reward']:.1f} | "
+                     f"{medians['goals']:.1f} | {medians['goals_vs_oracle']:.2f} | | | |")
+    lines += [line("random", "", rows["random"]), line("oracle (privileged)", "", rows["oracle"])]
+    if paper_row is not None:
+        lines.append(f"| paper NavA3C+D1D2L, DeepMind Lab, mean of its 10 maps | up to 1e8 | "
+                     f"{paper_row['reward']} | {paper_row['goals']} | | {paper_row['latency']} | "
+                     f"{paper_row['di_median']} (median, Manhattan) | |")
+    if args.target:
+        metric, _, value = args.target.partition("=")
+        got = medians[metric]
+        lines += ["", f"Target: median {metric} >= {value}: **{got:.2f} "
+                      f"{'met' if got >= float(value) else 'not met'}**."]
+    runs = " ".join(str(r) for r in args.runs)
+    lines += ["", "Regenerate:", "", "```bash"]
+    for run, cfg in zip(args.runs, configs):
+        lines.append(f"mjnav train --task {cfg['task']} --map {cfg['map_id']} --steps {cfg['total_steps']} "
+                     f"--workers {cfg['workers']} --seed {cfg['seed']} --eval-episodes 0 --out {run}")
+    target = f" --target {args.target}" if args.target else ""
+    lines += [f"python benchmarks/learning_curve.py {runs} --name {args.name} --episodes {args.episodes}{target}",
+              "```", ""]
+    (OUT / f"{args.name}.md").write_text("\n".join(lines))
     print("\n".join(lines))
 
 

@@ -1,15 +1,15 @@
-"""Training speed: A3C agent steps/s with 1 and 2 workers, beside env-only steps/s, and memory.
+"""Training speed: A3C agent steps/s for K environments per worker, beside env-only steps/s, and memory.
 
-    python benchmarks/train_speed.py [--seconds 60] [--env-seconds 20] [--workers 1 2]
+    python benchmarks/train_speed.py [--seconds 60] [--env-seconds 20] [--workers 2] [--envs 1 4 8 16]
 
-For each worker count N, in fresh processes of this same run:
+In fresh processes of this same run:
 
-* ``train``: :func:`mjnav.agents.a3c.train` with N workers for ``--seconds`` at 84x84 on
-  09x09 map 127 (static goal, spawn and map), full NavA3C+D1D2L.  Agent steps/s is read from
-  progress.csv between the first row with steps (workers started) and the last row before
-  the stop; peak RSS is each worker's own (``ru_maxrss``).
-* ``env``: N processes stepping the same environment with random actions (no model), the
-  ceiling that training is measured against.
+* ``env``: N processes stepping the environment with random actions (no model), the ceiling
+  that training is measured against;
+* ``train``: :func:`mjnav.train.train` with N workers of K environments each for ``--seconds``
+  at 84x84 on 09x09 map 127 (static goal, spawn and map), full NavA3C+D1D2L.  Agent steps/s is
+  read from progress.csv between the first row with steps (workers started) and the last row
+  before the stop; peak RSS is each worker's own (``ru_maxrss``).
 
 Every figure comes from this run; ratios compare this run's figures only.  Run it on an idle
 machine: a busy second core roughly halves the rates (the load average is printed).
@@ -26,7 +26,7 @@ import time
 
 from common import mark, peak_rss_mb, run_part
 
-TARGETS = {"train_steps_per_s_2w": 600.0, "ratio_to_env": 0.3, "worker_mb": 500.0}
+TARGETS = {"ratio_to_env": 0.70, "worker_mb": 800.0}
 IMAGE_SIZE = 84
 MAP_ID = 127
 STAGE = "static_goal_static_spawn_static_map"
@@ -74,13 +74,13 @@ def part_env(processes: int, seconds: float, image_size: int) -> dict:
             "peak_mb": max(mb for _, _, mb in results)}
 
 
-def part_train(workers: int, seconds: float, image_size: int) -> dict:
-    """A3C agent steps/s with ``workers`` workers, and their peak RSS."""
-    from mjnav.agents.a3c import A3CConfig, train
+def part_train(workers: int, envs: int, seconds: float, image_size: int) -> dict:
+    """A3C agent steps/s with ``workers`` workers of ``envs`` environments, and their peak RSS."""
+    from mjnav.train import A3CConfig, train
 
     config = A3CConfig(task=STAGE, map_id=MAP_ID, image_size=image_size, workers=workers,
-                       total_steps=10**9, log_interval_s=5.0, checkpoint_interval_s=10**6,
-                       eval_episodes=0)
+                       envs_per_worker=envs, total_steps=10**9, log_interval_s=5.0,
+                       checkpoint_interval_s=10**6, eval_episodes=0)
     with tempfile.TemporaryDirectory() as tmp:
         summary = train(config, os.path.join(tmp, "run"), show_progress=False, time_limit_s=seconds)
         with open(os.path.join(tmp, "run", "progress.csv"), newline="") as f:
@@ -96,44 +96,46 @@ def part_train(workers: int, seconds: float, image_size: int) -> dict:
 def main() -> None:
     """Runs every part in a fresh process and prints one table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=60.0, help="training seconds per worker count")
+    parser.add_argument("--seconds", type=float, default=60.0, help="training seconds per row")
     parser.add_argument("--env-seconds", type=float, default=20.0, help="env-only timed seconds")
-    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--envs", type=int, nargs="+", default=[1, 4, 8, 16],
+                        help="environments per worker, one row each")
     parser.add_argument("--image-size", type=int, default=IMAGE_SIZE)
     parser.add_argument("--part", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.part:
-        name, n, seconds, size = args.part
-        func = {"train": part_train, "env": part_env}[name]
-        print(json.dumps(func(int(n), float(seconds), int(size))))
+        name, *numbers = args.part
+        if name == "env":
+            result = part_env(int(numbers[0]), float(numbers[1]), int(numbers[2]))
+        else:
+            result = part_train(int(numbers[0]), int(numbers[1]), float(numbers[2]), int(numbers[3]))
+        print(json.dumps(result))
         return
 
+    n = args.workers
     load0 = os.getloadavg()
     print(f"A3C training speed at {args.image_size}x{args.image_size}, 09x09 map {MAP_ID}, {STAGE}; "
           f"{os.cpu_count()} CPUs; load average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
-    rows = []
-    for n in args.workers:
-        env = run_part(__file__, "env", n, args.env_seconds, args.image_size)
-        tr = run_part(__file__, "train", n, args.seconds, args.image_size)
-        rows.append((n, tr, env))
-    print(f"\n{'workers':>7s} {'train steps/s':>14s} {'env-only steps/s':>17s} {'ratio':>6s} "
-          f"{'worker MB':>10s} {'main MB':>8s} {'env MB':>7s}")
-    for n, tr, env in rows:
-        ratio = tr["steps_per_s"] / env["steps_per_s"]
-        print(f"{n:7d} {tr['steps_per_s']:14.0f} {env['steps_per_s']:17.0f} {ratio:6.2f} "
-              f"{tr['worker_peak_mb']:10.0f} {tr['main_peak_mb']:8.0f} {env['peak_mb']:7.0f}")
+    env_before = run_part(__file__, "env", n, args.env_seconds, args.image_size)
+    rows = [(k, run_part(__file__, "train", n, k, args.seconds, args.image_size)) for k in args.envs]
+    env_after = run_part(__file__, "env", n, args.env_seconds, args.image_size)
+    env_sps = (env_before["steps_per_s"] + env_after["steps_per_s"]) / 2
+    print(f"\nenv-only, {n} processes: {env_before['steps_per_s']:.0f} steps/s before the training rows, "
+          f"{env_after['steps_per_s']:.0f} after (mean {env_sps:.0f}); {env_before['peak_mb']:.0f} MB each")
+    print(f"\n{'K x workers':>11s} {'train steps/s':>14s} {'ratio to env':>13s} {'worker MB':>10s} "
+          f"{'main MB':>8s}")
+    for k, tr in rows:
+        print(f"{f'{k} x {n}':>11s} {tr['steps_per_s']:14.0f} {tr['steps_per_s'] / env_sps:13.2f} "
+              f"{tr['worker_peak_mb']:10.0f} {tr['main_peak_mb']:8.0f}")
     load1 = os.getloadavg()
     print(f"\nload average after: {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} "
           "(other work on the machine lowers every rate)")
-    for n, tr, env in rows:
-        ratio = tr["steps_per_s"] / env["steps_per_s"]
-        checks = [f"ratio {ratio:.2f} {mark(ratio >= TARGETS['ratio_to_env'])} (target >= 0.3)",
-                  f"worker {tr['worker_peak_mb']:.0f} MB {mark(tr['worker_peak_mb'] <= TARGETS['worker_mb'])} "
-                  "(target <= 500 MB)"]
-        if n == 2:
-            checks.insert(0, f"{tr['steps_per_s']:.0f} steps/s "
-                             f"{mark(tr['steps_per_s'] >= TARGETS['train_steps_per_s_2w'])} (target >= 600)")
-        print(f"{n} worker(s): " + "; ".join(checks))
+    for k, tr in rows:
+        ratio = tr["steps_per_s"] / env_sps
+        print(f"K={k}: ratio {ratio:.2f} {mark(ratio >= TARGETS['ratio_to_env'])} (target >= 0.70); "
+              f"worker {tr['worker_peak_mb']:.0f} MB {mark(tr['worker_peak_mb'] <= TARGETS['worker_mb'])} "
+              "(target <= 800 MB)")
 
 
 if __name__ == "__main__":

@@ -59,6 +59,7 @@ def _as_1d(name: str, values, T: int, dtype) -> np.ndarray:
 
 def attention_maps(model: NavA3C, rgb, prev_action, prev_reward, actions=None, rewards=None, *,
                    objective: str = "a3c", gamma: float = 0.99, bootstrap_value: float = 0.0,
+                   value_coef: float = 0.5, entropy_coef: float = 0.01,
                    state: State | None = None, through_time: bool = False) -> np.ndarray:
     """Attention maps of one episode's observations: float32 ``(T, H, W)`` in [0, 1].
 
@@ -66,8 +67,9 @@ def attention_maps(model: NavA3C, rgb, prev_action, prev_reward, actions=None, r
     first, unless ``state`` gives the recurrent state before step 0; default: zeros).
     ``prev_action``, ``prev_reward``: ``(T,)``, the observation's fields.  ``actions``: ``(T,)``
     the actions taken (default: the policy's most likely action).  ``rewards``: ``(T,)`` the
-    reward after each action (``"a3c"`` only).  ``gamma`` and ``bootstrap_value`` (the value
-    after the last step, 0 at a terminal) make the returns.  See the module docstring for
+    reward after each action, in the training loss's units (``"a3c"`` only).  ``gamma`` and
+    ``bootstrap_value`` (the value after the last step, 0 at a terminal) make the returns;
+    ``value_coef`` and ``entropy_coef`` weigh the loss as in training.  See the module docstring for
     ``objective`` and ``through_time``.  Each map's maximum is exactly 1 (all zeros where the
     gradient vanishes).  The model's parameters get no ``.grad``.
     """
@@ -121,8 +123,8 @@ def attention_maps(model: NavA3C, rgb, prev_action, prev_reward, actions=None, r
         returns = torch.from_numpy(returns).to(device)
         advantages = torch.from_numpy(advantages).to(device)
         entropy = -(log_probs.exp() * log_probs).sum(-1)
-        loss = (-(log_prob_a * advantages) + cfg.value_coef * 0.5 * (returns - value).pow(2)
-                - cfg.entropy_coef * entropy).sum()
+        loss = (-(log_prob_a * advantages) + value_coef * 0.5 * (returns - value).pow(2)
+                - entropy_coef * entropy).sum()
     (grad,) = torch.autograd.grad(loss, x)
     g = grad.abs().sum(-1).double()                           # (T, H, W): summed over colour.
     peak = g.amax(dim=(1, 2), keepdim=True)
@@ -170,7 +172,7 @@ def play_episode(model: NavA3C, env, steps: int, seed: int = 0, greedy: bool = F
     last step (0 when the episode terminated).  Actions are sampled (or greedy) as the
     evaluation's :class:`~mjnav.agents.nav_a3c_agent.NavA3CAgent` does, seeded by ``seed``.
     """
-    from mjnav.agents.a3c import policy_step
+    from mjnav.agents.nav_a3c import policy_step
     from mjnav.agents.nav_a3c_agent import NavA3CAgent
 
     if steps < 1:
@@ -195,9 +197,9 @@ def play_episode(model: NavA3C, env, steps: int, seed: int = 0, greedy: bool = F
     if discount > 0:
         with torch.no_grad():
             o = ts.observation
-            _, v, _ = policy_step(model, o["rgb"], int(o["prev_action"]), float(o["prev_reward"]),
-                                  agent._state)
-        bootstrap = discount * float(v)
+            _, v, _ = policy_step(model, o["rgb"][None], [int(o["prev_action"])],
+                                  [float(o["prev_reward"])], agent._state)
+        bootstrap = discount * float(v[0])
     episode = {k: np.asarray(v) for k, v in record.items()}
     episode["bootstrap_value"] = bootstrap
     return episode
@@ -213,11 +215,11 @@ def attention_strip(checkpoint_path, task: str, task_kwargs: dict | None = None,
     ``episode_steps``, ...); ``image_size`` defaults to the model's, ``random`` is ``seed``.
     The episode runs ``steps`` steps (or to its end); the strip (:func:`make_strip`) shows every
     ``every``-th frame over its attention-masked copy.  The loss is the checkpoint's: its
-    ``gamma`` for ``"a3c"``.
+    ``gamma`` and ``reward_scale`` for ``"a3c"``.
     """
     from mjnav import suite
-    from mjnav.agents.a3c import load_checkpoint
     from mjnav.agents.nav_a3c_agent import resolve_checkpoint_path
+    from mjnav.train import load_checkpoint
 
     ckpt = load_checkpoint(resolve_checkpoint_path(checkpoint_path))
     model = ckpt.model.eval()
@@ -228,8 +230,10 @@ def attention_strip(checkpoint_path, task: str, task_kwargs: dict | None = None,
     try:
         episode = play_episode(model, env, steps, seed=seed, greedy=greedy)
         maps = attention_maps(model, episode["rgb"], episode["prev_action"],
-                              episode["prev_reward"], episode["actions"], episode["rewards"],
+                              episode["prev_reward"], episode["actions"],
+                              episode["rewards"] * ckpt.config.reward_scale,
                               objective=objective, gamma=ckpt.config.gamma,
+                              value_coef=ckpt.config.value_coef, entropy_coef=ckpt.config.entropy_coef,
                               bootstrap_value=episode["bootstrap_value"], through_time=through_time)
     finally:
         env.close()

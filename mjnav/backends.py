@@ -17,7 +17,7 @@ interface, used by the driver in this order:
 * ``close(cancel)``: stop what still runs (``cancel``) and release the resources.
 
 Each trial process keeps to one torch thread per process: the training's Hogwild workers and
-the evaluation's worker processes are started with "spawn" (by :mod:`mjnav.agents.a3c` and
+the evaluation's worker processes are started with "spawn" (by :mod:`mjnav.train` and
 :mod:`mjnav.evaluate`), and ``OMP_NUM_THREADS=1`` is set for them.
 """
 

@@ -5,6 +5,7 @@
     mjnav video --task random_goal_random_spawn_random_map --train-maps 1-1000 --out run.gif
     mjnav eval --agent random --task random_goal_random_spawn_static_map --maps 127,169 \\
         --episodes 20 --out results/random --workers 2
+    mjnav train --task static_goal_static_spawn_static_map --map 127 --steps 1e6 --out runs/map127
     mjnav suite --preset smoke --out results/smoke [--backend ray --address auto]
     mjnav report results/smoke
 
@@ -17,8 +18,14 @@ ValueError raised while running a subcommand (the library validates its argument
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import math
 import sys
+from pathlib import Path
 from typing import Callable, Sequence
+
+from mjnav import maps
 
 PROG = "mjnav"
 EXIT_USAGE = 2
@@ -42,28 +49,7 @@ def _one_line(message: str) -> str:
 
 
 # ---- argument helpers shared by subcommands ----
-def parse_ids(text: str) -> list[int]:
-    """Parses map ids like ``"1-10,20"`` into ``[1, ..., 10, 20]`` (ranges inclusive).
-
-    Duplicates are dropped (first occurrence kept); raises ValueError naming the bad part.
-    """
-    ids: dict[int, None] = {}
-    if not isinstance(text, str) or not text.strip():
-        raise ValueError(f"map id list {text!r} is empty; use e.g. '1-1000' or '1-10,20'")
-    for part in text.split(","):
-        part = part.strip()
-        low, sep, high = part.partition("-")
-        try:
-            a = int(low)
-            b = int(high) if sep else a
-        except ValueError:
-            raise ValueError(f"bad map id or range {part!r} in {text!r}; "
-                             "use ids and inclusive ranges like '1-10,20'") from None
-        if a < 0 or b < a:
-            raise ValueError(f"bad map id range {part!r} in {text!r}; "
-                             "a range is low-high with 0 <= low <= high")
-        ids.update(dict.fromkeys(range(a, b + 1)))
-    return list(ids)
+parse_ids = maps.parse_ids
 
 
 def add_env_arguments(parser: argparse.ArgumentParser) -> None:
@@ -254,17 +240,195 @@ def run_suite(args: argparse.Namespace) -> int:
     return 0
 
 
+def _count(text: str) -> int:
+    """An integer count that may be written like 2e6 or 2_000_000."""
+    try:
+        value = float(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not math.isfinite(value) or value != int(value):
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
+    return int(value)
+
+
+def _key_value(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        parsed = json.loads(value)
+    except ValueError:
+        parsed = value
+    return key.strip(), parsed
+
+
+# ``mjnav train`` option -> A3CConfig field.
+_TRAIN_FIELDS = {"task": "task", "map_set": "map_set", "map": "map_id", "seed": "seed",
+                 "image_size": "image_size", "apple_prob": "apple_prob", "steps": "total_steps",
+                 "workers": "workers", "envs_per_worker": "envs_per_worker", "rollout": "rollout",
+                 "gamma": "gamma", "gae_lambda": "gae_lambda", "reward_scale": "reward_scale",
+                 "entropy_coef": "entropy_coef", "optimizer": "optimizer", "lr": "lr",
+                 "lr_schedule": "lr_schedule", "grad_clip": "max_grad_norm",
+                 "log_interval": "log_interval_s", "checkpoint_interval": "checkpoint_interval_s",
+                 "eval_episodes": "eval_episodes", "eval_greedy": "eval_greedy"}
+
+
 def add_train(subparsers) -> None:
-    """``mjnav train``: NavA3C+D1D2L with Hogwild A3C on one stage; resumable."""
-    from mjnav.agents import a3c
+    """``mjnav train``: NavA3C+D1D2L with Hogwild A3C on one stage; resumable.
+
+    Every option defaults to None, meaning: the named config's value for a new run, the saved
+    ``config.json`` value with ``--resume``.
+    """
+    from mjnav.suite import nav_maze
+    from mjnav.train import NAMED_CONFIGS, A3CConfig
 
     p = subparsers.add_parser(
         "train", help="train NavA3C+D1D2L with Hogwild A3C",
-        description="Trains NavA3C+D1D2L on a nav_maze stage with N Hogwild worker processes and "
-                    "writes OUT/config.json, progress.csv, TensorBoard events, checkpoint.pt "
-                    "(atomically, periodically) and eval.json.  --resume continues a killed run.")
-    a3c.add_train_arguments(p)
-    p.set_defaults(run=a3c.run_train)
+        description="Trains NavA3C+D1D2L on a nav_maze stage with N Hogwild worker processes of K "
+                    "environments each and writes OUT/config.json, progress.csv, TensorBoard "
+                    "events, checkpoint.pt (atomically, periodically), eval/ and eval.json.  "
+                    "--resume continues a killed run.")
+    d = {f.name: f.default for f in dataclasses.fields(A3CConfig)}
+    g = p.add_argument_group("environment")
+    g.add_argument("--task", metavar="STAGE", default=None,
+                   help=f"nav_maze stage (required for a new run): {', '.join(nav_maze.STAGES)}")
+    g.add_argument("--map-set", default=None, help=f"map set (default: {d['map_set']})")
+    g.add_argument("--map", type=int, default=None, metavar="ID",
+                   help=f"map of the static-map stages (default: {d['map_id']})")
+    g.add_argument("--train-maps", default=None, metavar="IDS",
+                   help="map pool of the random-map stage, e.g. 1-1000 or 1,5,9-12 (default: the whole set)")
+    g.add_argument("--maze", default=None, metavar="FILE",
+                   help="a hand-made maze (entity text file) instead of the map set; static-map stages")
+    g.add_argument("--episode-steps", metavar="N", type=_count, default=None,
+                   help="agent steps per episode (default: 1200, the paper's)")
+    g.add_argument("--apple-prob", metavar="P", type=float, default=None,
+                   help=f"fraction of apple cells filled (default: {d['apple_prob']})")
+    g.add_argument("--image-size", metavar="PIXELS", type=int, default=None,
+                   help=f"egocentric image size (default: {d['image_size']})")
+    g.add_argument("--seed", metavar="N", type=int, default=None, help=f"run seed (default: {d['seed']})")
+    t = p.add_argument_group("training")
+    t.add_argument("--out", required=True, metavar="DIR", help="run directory, e.g. runs/NAME")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its checkpoint (options not given keep "
+                        "their saved values; only --steps may change)")
+    t.add_argument("--config", choices=tuple(NAMED_CONFIGS), default=None,
+                   help="named settings to start from: 'mjnav' (the default) or 'paper' (Dhiman et "
+                        "al.'s: Adam 1e-4, 20-step returns, raw rewards, entropy 1e-3, depth cost 33)")
+    t.add_argument("--steps", metavar="N", type=_count, default=None,
+                   help=f"total agent steps over all workers (default: {d['total_steps']})")
+    t.add_argument("--workers", metavar="N", type=int, default=None,
+                   help=f"worker processes (default: {d['workers']})")
+    t.add_argument("--envs-per-worker", metavar="K", type=int, default=None,
+                   help=f"environments each worker steps in lockstep (default: {d['envs_per_worker']})")
+    t.add_argument("--rollout", metavar="T", type=int, default=None,
+                   help=f"steps per environment per update (default: {d['rollout']})")
+    t.add_argument("--gamma", metavar="G", type=float, default=None, help=f"discount (default: {d['gamma']})")
+    t.add_argument("--gae-lambda", metavar="L", type=float, default=None,
+                   help=f"GAE lambda, 1 for plain n-step returns (default: {d['gae_lambda']})")
+    t.add_argument("--reward-scale", metavar="S", type=float, default=None,
+                   help=f"rewards are multiplied by S in the returns (default: {d['reward_scale']})")
+    t.add_argument("--entropy-coef", metavar="C", type=float, default=None,
+                   help=f"entropy cost (default: {d['entropy_coef']})")
+    t.add_argument("--optimizer", choices=("adam", "rmsprop"), default=None,
+                   help=f"shared optimizer (default: {d['optimizer']})")
+    t.add_argument("--lr", metavar="LR", type=float, default=None, help=f"learning rate (default: {d['lr']})")
+    t.add_argument("--lr-schedule", choices=("constant", "linear"), default=None,
+                   help=f"learning-rate schedule (default: {d['lr_schedule']})")
+    t.add_argument("--grad-clip", metavar="NORM", type=float, default=None,
+                   help=f"global gradient-norm clip (default: {d['max_grad_norm']})")
+    t.add_argument("--set", action="append", type=_key_value, default=None, metavar="KEY=VALUE",
+                   help="set any A3CConfig field, e.g. --set depth1_coef=33 --set value_coef=1 "
+                        "(repeatable; JSON values)")
+    t.add_argument("--net", action="append", type=_key_value, default=None, metavar="KEY=VALUE",
+                   help="set a NavA3CConfig field, e.g. --net depth2=false --net velocity_input=true "
+                        "(repeatable; JSON values)")
+    t.add_argument("--log-interval", metavar="SECONDS", type=float, default=None,
+                   help=f"seconds per progress.csv row (default: {d['log_interval_s']})")
+    t.add_argument("--checkpoint-interval", metavar="SECONDS", type=float, default=None,
+                   help=f"seconds between checkpoints (default: {d['checkpoint_interval_s']})")
+    t.add_argument("--eval-episodes", metavar="N", type=int, default=None,
+                   help=f"final evaluation episodes (default: {d['eval_episodes']})")
+    t.add_argument("--eval-greedy", action="store_const", const=True, default=None,
+                   help="evaluate with the most likely action instead of sampling")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar (a line per log interval)")
+    p.set_defaults(run=run_train)
+
+
+def train_config_from_args(args: argparse.Namespace, base: dict | None = None):
+    """The A3CConfig that ``mjnav train``'s options describe, over ``base`` (a saved config dict).
+
+    Without ``base`` the options apply over the named config (``--config``, default ``mjnav``).
+    """
+    from mjnav.agents.nav_a3c import NavA3CConfig
+    from mjnav.suite import nav_maze
+    from mjnav.train import A3CConfig, named_config
+
+    if base is not None and args.config is not None:
+        raise ValueError("--config applies to a new run; a resumed run keeps its saved settings")
+    d = dict(base) if base is not None else named_config(args.config or "mjnav")
+    for dest, name in _TRAIN_FIELDS.items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            d[name] = value
+    known = {f.name for f in dataclasses.fields(A3CConfig)}
+    for key, value in args.set or ():
+        if key not in known or key == "net":
+            raise ValueError(f"--set {key}=...: not an A3CConfig field; known: "
+                             f"{', '.join(sorted(known - {'net'}))}")
+        d[key] = value
+    if d.get("task") is None:
+        raise ValueError("--task is required for a new run")
+    stage = nav_maze.STAGES.get(d["task"])
+    if stage is not None and not stage.static_map and args.map is not None:
+        raise ValueError(f"--map applies to the static-map stages, not {d['task']!r}; use --train-maps")
+    if args.train_maps is not None:
+        d["train_map_ids"] = maps.parse_ids(args.train_maps)
+    task_kwargs = dict(d.get("task_kwargs") or {})
+    if args.maze is not None:
+        try:
+            task_kwargs["maze"] = Path(args.maze).read_text()
+        except OSError as exc:
+            raise ValueError(f"cannot read --maze {args.maze!r}: {exc.strerror}") from None
+    if args.episode_steps is not None:
+        task_kwargs["episode_steps"] = args.episode_steps
+    d["task_kwargs"] = task_kwargs
+    if args.net:
+        net = dict(d.get("net") or {})
+        net_fields = {f.name for f in dataclasses.fields(NavA3CConfig)}
+        for key, value in args.net:
+            if key not in net_fields:
+                raise ValueError(f"--net {key}=...: unknown NavA3CConfig field; known: "
+                                 f"{', '.join(sorted(net_fields))}")
+            net[key] = value
+        d["net"] = net
+    try:
+        return A3CConfig.from_dict(d)
+    except TypeError as exc:  # A wrongly typed value reaching a dataclass check.
+        raise ValueError(f"bad training option: {exc}") from None
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Runs ``mjnav train``; returns the exit status (0, 1 when training failed, 130 on Ctrl-C)."""
+    from mjnav import train
+
+    out = Path(args.out)
+    config = train_config_from_args(args, train.read_saved_config(out) if args.resume else None)
+    try:
+        summary = train.train(config, out, resume=args.resume,
+                              show_progress=False if args.no_progress else None)
+    except (train.WorkerFailure, train.NonFiniteWeights) as exc:
+        print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    if summary["interrupted"]:
+        print(f"interrupted at step {summary['global_step']}; checkpoint {summary['checkpoint']} "
+              f"(continue with --resume)", file=sys.stderr)
+        return 130
+    line = f"trained to step {summary['global_step']} in {summary['wall_time']:.0f} s; {summary['checkpoint']}"
+    if "eval" in summary:
+        e = summary["eval"]
+        line += f"; eval reward {e['reward']:.2f}, goals {e['goals']:.2f} ({out / 'eval.json'})"
+    print(line)
+    return 0
 
 
 def add_report(subparsers) -> None:

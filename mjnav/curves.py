@@ -4,7 +4,7 @@
     c = curves.read_curve("runs/map127/progress.csv")
     steps, reward = curves.smoothed(c.steps, c.reward)
 
-:mod:`mjnav.agents.a3c` writes one ``progress.csv`` row per log interval; the episode columns
+:mod:`mjnav.train` writes one ``progress.csv`` row per log interval; the episode columns
 (``episode_reward``, ``goals``) hold the mean over the episodes that ended in that interval and
 are empty when none did.  A curve keeps the rows that have them.
 """
@@ -43,7 +43,7 @@ class Curve:
 
 
 def read_curve(progress) -> Curve:
-    """Reads a ``progress.csv`` written by :mod:`mjnav.agents.a3c`; a FileNotFoundError names a
+    """Reads a ``progress.csv`` written by :mod:`mjnav.train`; a FileNotFoundError names a
     missing file."""
     steps, reward, goals = [], [], []
     last_step, wall = 0, 0.0

@@ -31,7 +31,7 @@ or ``mjnav suite --preset smoke --out results/smoke [--backend ray]``.
    eval-only trial per distinct evaluation of the grid.  Trial ids are a readable slug plus a
    short hash of the trial's spec (``nav_a3c-stage1-map127-seed0-1a2b3c4d``).
 
-3. **Execution** (:func:`run_trial`): train with :func:`mjnav.agents.a3c.train` into
+3. **Execution** (:func:`run_trial`): train with :func:`mjnav.train.train` into
    ``ROOT/trials/ID/train`` (resumed from its checkpoint after an interruption), then
    :func:`mjnav.evaluate.evaluate` each EvalSpec into ``ROOT/trials/ID/eval/LABEL`` (resumable
    too), with a :class:`~mjnav.agents.nav_a3c_agent.NavA3CAgent` on the checkpoint or the
@@ -118,6 +118,7 @@ class TrainSettings:
     apple_prob: float           # Apples while training (the paper: 0.25).
     random_textures: bool       # Random wall textures while training (the paper: on).
     a3c: tuple = ()             # Further A3CConfig fields, as sorted (name, value) pairs.
+    config: str = "mjnav"       # The named A3C config the fields apply over ("paper": Dhiman's).
 
 
 @dataclass(frozen=True)
@@ -316,8 +317,7 @@ def _stage(v) -> str:
 def _ids(v) -> tuple[int, ...]:
     """Map ids as a list of ints or a string like ``"1-100"`` / ``"1-10,20"``."""
     if isinstance(v, str):
-        from mjnav.cli import parse_ids
-        return tuple(parse_ids(v))
+        return tuple(maps.parse_ids(v))
     return _list(_int(0))(v)
 
 
@@ -360,7 +360,7 @@ def _parse_train(t: _Table, where: str) -> TrainSettings:
     t.used.add("a3c")
     if not isinstance(a3c_table, dict):
         raise ValueError(f"{where}.a3c must be a table of A3CConfig fields")
-    from mjnav.agents.a3c import A3CConfig
+    from mjnav.train import A3CConfig
 
     known = {f.name for f in dataclasses.fields(A3CConfig)}
     for key in a3c_table:
@@ -374,9 +374,16 @@ def _parse_train(t: _Table, where: str) -> TrainSettings:
         steps=steps, random_map_steps=t.get("random_map_steps", _int(1), steps),
         apple_prob=t.get("apple_prob", _prob, 0.25),
         random_textures=t.get("random_textures", _bool, True),
-        a3c=_frozen(a3c_table))
+        a3c=_frozen(a3c_table), config=t.get("config", _named_config, "mjnav"))
     t.done()
     return settings
+
+
+def _named_config(v) -> str:
+    from mjnav.train import named_config
+
+    named_config(_str(v))  # ValueError naming the allowed configs.
+    return v
 
 
 def _parse_stages(t: _Table) -> StagesStudy:
@@ -543,22 +550,27 @@ class TrainSpec:
     apple_prob: float
     random_textures: bool
     a3c: tuple = ()             # Further A3CConfig fields, as sorted (name, value) pairs.
+    config: str = "mjnav"       # The named A3C config under those fields.
 
     def a3c_config(self):
-        """The :class:`~mjnav.agents.a3c.A3CConfig` of this run (validates it)."""
-        from mjnav.agents.a3c import A3CConfig
+        """The :class:`~mjnav.train.A3CConfig` of this run (validates it)."""
+        from mjnav.train import A3CConfig, named_config
 
-        d = {"task": self.stage, "map_set": self.map_set, "apple_prob": self.apple_prob,
-             "image_size": self.image_size, "total_steps": self.steps, "workers": self.workers,
-             "seed": self.seed, "eval_episodes": 0,
-             "task_kwargs": {"episode_steps": self.episode_steps,
-                             "random_textures": self.random_textures}}
+        d = named_config(self.config)
+        d |= {"task": self.stage, "map_set": self.map_set, "apple_prob": self.apple_prob,
+              "image_size": self.image_size, "total_steps": self.steps, "workers": self.workers,
+              "seed": self.seed, "eval_episodes": 0,
+              "task_kwargs": {"episode_steps": self.episode_steps,
+                              "random_textures": self.random_textures}}
         if self.stage == RANDOM_MAP_STAGE:
             d["train_map_ids"] = list(self.map_ids)
         else:
             d["map_id"] = self.map_ids[0]
         for key, value in self.a3c:
-            d[key] = dict(value) if key == "net" and isinstance(value, tuple) else _thawed(value)
+            if key == "net" and isinstance(value, tuple):
+                d["net"] = {**d.get("net", {}), **dict(value)}
+            else:
+                d[key] = _thawed(value)
         return A3CConfig.from_dict(d)
 
 
@@ -656,7 +668,8 @@ def _learner_grid(preset: Preset, seed: int) -> dict[TrainSpec, dict]:
         spec = TrainSpec(stage=stage, map_set=map_set, map_ids=tuple(map_ids), steps=steps,
                          seed=seed, workers=preset.workers, image_size=preset.image_size,
                          episode_steps=preset.episode_steps, apple_prob=preset.train.apple_prob,
-                         random_textures=preset.train.random_textures, a3c=preset.train.a3c)
+                         random_textures=preset.train.random_textures, a3c=preset.train.a3c,
+                         config=preset.train.config)
         return grid.setdefault(spec, {"evals": {}, "attention": {}})
 
     def add(entry: dict, spec: EvalSpec) -> None:
@@ -775,20 +788,20 @@ def train_model(spec: TrainSpec, out_dir) -> Path:
     A finished run (its checkpoint at ``spec.steps``) is not trained again; a run killed before
     its first checkpoint starts over.
     """
-    from mjnav.agents import a3c
+    from mjnav import train
 
     out = Path(out_dir)
     config = spec.a3c_config()
-    ckpt = out / a3c.CHECKPOINT_NAME
+    ckpt = out / train.CHECKPOINT_NAME
     resume = False
     if (out / "config.json").exists():
         if ckpt.is_file():
-            if a3c.load_checkpoint(ckpt).global_step >= config.total_steps:
+            if train.load_checkpoint(ckpt).global_step >= config.total_steps:
                 return ckpt
             resume = True
         else:
             shutil.rmtree(out)
-    summary = a3c.train(config, out, resume=resume, show_progress=False)
+    summary = train.train(config, out, resume=resume, show_progress=False)
     if summary["interrupted"]:
         raise KeyboardInterrupt
     if summary["global_step"] < config.total_steps:

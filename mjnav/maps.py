@@ -75,3 +75,27 @@ def load(map_set: str, map_id: int) -> Maze:
         # The released nav_maze records carry a 9x9 placeholder layer: derive regions instead.
         variations = None
     return Maze.from_text(entity, variations)
+
+
+def parse_ids(text: str) -> list[int]:
+    """Parses map ids like ``"1-10,20"`` into ``[1, ..., 10, 20]`` (ranges inclusive).
+
+    Duplicates are dropped (first occurrence kept); raises ValueError naming the bad part.
+    """
+    ids: dict[int, None] = {}
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"map id list {text!r} is empty; use e.g. '1-1000' or '1-10,20'")
+    for part in text.split(","):
+        part = part.strip()
+        low, sep, high = part.partition("-")
+        try:
+            a = int(low)
+            b = int(high) if sep else a
+        except ValueError:
+            raise ValueError(f"bad map id or range {part!r} in {text!r}; "
+                             "use ids and inclusive ranges like '1-10,20'") from None
+        if a < 0 or b < a:
+            raise ValueError(f"bad map id range {part!r} in {text!r}; "
+                             "a range is low-high with 0 <= low <= high")
+        ids.update(dict.fromkeys(range(a, b + 1)))
+    return list(ids)

@@ -58,25 +58,57 @@ def _gl_context(width: int, height: int):
     return context
 
 
+class SharedContext:
+    """One OpenGL context that several :class:`Renderer` objects draw with, in one thread.
+
+    Environments stepped together by one process (a training worker's batch) share one context
+    instead of making one each: a context costs ~130 ms to create and its own driver state, and
+    16 contexts in one process stepped 10-25% slower than one (``MEASURED.md``).  Each renderer
+    keeps its own ``MjrContext`` (its model's textures and offscreen buffers) inside the shared
+    context.  The context is freed when the last renderer using it closes.
+    """
+
+    def __init__(self):
+        """Creates the GL context."""
+        self.gl = _gl_context(64, 64)
+        self.bound: object = None  # The MjrContext whose offscreen buffer is bound.
+        self._users = 0
+
+    def make_current(self) -> None:
+        """Makes the context current in this thread."""
+        self.gl.make_current()
+
+    def _acquire(self) -> None:
+        self._users += 1
+
+    def _release(self) -> None:
+        self._users -= 1
+        if self._users <= 0 and self.gl is not None:
+            self.gl.free()
+            self.gl = None
+
+
 class Renderer:
     """Renders cameras of one MuJoCo model into uint8 RGB and metric float32 depth images.
 
     Each image size gets its own offscreen buffer of exactly that size (made on first use):
     every render clears its whole buffer, so an 84x84 view drawn into a 256x256 buffer (kept
-    for videos) would pay for clearing nine times the pixels.
+    for videos) would pay for clearing nine times the pixels.  ``context`` shares one GL context
+    between renderers used by the same thread (see :class:`SharedContext`); by default each
+    renderer has its own.
     """
 
-    def __init__(self, model: mujoco.MjModel, max_geom: int = 1000):
-        """Creates the GL context; offscreen buffers come per image size on first render."""
-        self._gl = _gl_context(64, 64)
-        self._gl.make_current()
+    def __init__(self, model: mujoco.MjModel, max_geom: int = 1000, context: SharedContext | None = None):
+        """Joins ``context`` (or creates a GL context); offscreen buffers come per image size on first render."""
+        self._ctx = context if context is not None else SharedContext()
+        self._ctx._acquire()
+        self._ctx.make_current()
         self._max_geom = max_geom
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._option = mujoco.MjvOption()
         self._option.geomgroup[HIDDEN_GROUP] = False
         self._buffers: dict[tuple[int, int], mujoco.MjrContext] = {}
-        self._bound: tuple[int, int] | None = None
         self.set_model(model)
         _LIVE.add(self)
 
@@ -101,11 +133,11 @@ class Renderer:
                 vis.offwidth, vis.offheight = saved
             con.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
             self._buffers[key] = con
-            self._bound = None
+            self._ctx.bound = None
         con = self._buffers[key]
-        if self._bound != key:
+        if self._ctx.bound is not con:  # Another size, or another renderer of a shared context.
             mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
-            self._bound = key
+            self._ctx.bound = con
         return con
 
     def render(self, data: mujoco.MjData, camera_id: int, width: int, height: int,
@@ -115,7 +147,7 @@ class Renderer:
         ``show_agent`` draws the agent's own body and leaves out the sky, for views from above;
         by default the view is the agent's own (its body hidden, the sky drawn).
         """
-        self._gl.make_current()
+        self._ctx.make_current()
         con = self._buffer(width, height)
         self._camera.fixedcamid = camera_id
         self._option.geomgroup[AGENT_GROUP] = show_agent
@@ -137,18 +169,18 @@ class Renderer:
 
     def _free_buffers(self) -> None:
         if self._buffers:
-            self._gl.make_current()
+            self._ctx.make_current()
             for con in self._buffers.values():
                 con.free()
             self._buffers.clear()
-        self._bound = None
+        self._ctx.bound = None
 
     def close(self) -> None:
-        """Frees the GL resources; the renderer cannot be used afterwards."""
-        if self._gl is not None:
+        """Frees this renderer's GL resources (and the context, if no other renderer shares it)."""
+        if self._ctx is not None:
             self._free_buffers()
-            self._gl.free()
-            self._gl = None
+            self._ctx._release()
+            self._ctx = None
 
     def __del__(self):
         try:

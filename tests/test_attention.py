@@ -10,8 +10,9 @@ import torch
 import torch.nn.functional as F
 
 from mjnav import attention
-from mjnav.agents.a3c import A3CConfig, depth_crop_for, make_optimizer, save_checkpoint
-from mjnav.agents.nav_a3c import NavA3C, NavA3CConfig
+from mjnav.agents.nav_a3c import NavA3C, NavA3CConfig, depth_crop_for
+from mjnav.train import A3CConfig, save_checkpoint
+from mjnav.train.optim import make_optimizer
 
 torch.set_num_threads(1)
 SIZE = 24  # conv 8x8/4 then 4x4/2: 5x5 then 1x1, which reads only pixels 0..19 of each axis.
@@ -63,8 +64,8 @@ def _reference(model, ep, objective, gamma=0.9, bootstrap=0.5, zero_state=False)
             loss = logp[a] + out.value[0]
         else:
             adv = returns[t] - values[t]
-            loss = (-logp[a] * adv + cfg.value_coef * 0.5 * (returns[t] - out.value[0]) ** 2
-                    + cfg.entropy_coef * (logp.exp() * logp).sum())
+            loss = (-logp[a] * adv + 0.5 * 0.5 * (returns[t] - out.value[0]) ** 2
+                    + 0.01 * (logp.exp() * logp).sum())       # attention_maps' default weights
         (g,) = torch.autograd.grad(loss, x)
         g = g[0].abs().sum(-1)
         maps.append((g / g.max()).numpy())

@@ -6,6 +6,7 @@ tens of steps), through the local process-pool backend.
 
 import csv
 import json
+import re
 import os
 import shutil
 
@@ -300,7 +301,9 @@ def test_learner_trial_trains_evaluates_and_resumes(tmp_path):
     strips = json.loads((root / "attention.json").read_text())["strips"]
     assert [(s["label"], s["checkpoint"], s["map_id"], s["image_size"]) for s in strips] == [
         ("own-map", result["checkpoint"], 127, 32)]
-    assert "step 200" in (root / "trials" / learner.id / "log.txt").read_text()
+    log_text = (root / "trials" / learner.id / "log.txt").read_text()
+    assert "1 workers x 8 environments" in log_text                 # the trainer's own log lines
+    assert max(int(n) for n in re.findall(r"^step (\d+) \|", log_text, re.M)) >= 200
 
     # Lose the result and the evaluation: the rerun evaluates again but does not retrain.
     stamp = os.stat(ckpt).st_mtime_ns

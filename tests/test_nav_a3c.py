@@ -10,6 +10,8 @@ import torch
 from mjnav.agents.nav_a3c import (NavA3C, NavA3CConfig, a3c_losses, depth_targets,
                                   discounts_from_dones, loop_closure_labels, n_step_returns,
                                   quantile_bin_edges)
+from mjnav.train import A3CConfig
+from mjnav.train.learner import total_loss
 
 torch.set_num_threads(1)
 
@@ -135,6 +137,17 @@ def test_depth_targets_corridor():
     assert grid[0, 5] == 2 and np.array_equal(grid[1:], np.tile(expected, (3, 1)))
 
 
+def test_depth_targets_of_a_batch_equal_one_image_at_a_time():
+    cfg = NavA3CConfig()
+    depth = np.random.default_rng(0).uniform(0.1, 3.0, (3, 2, 84, 84)).astype(np.float32)
+    depth[0, 1, 40:45, 10:15] = np.inf
+    batch = depth_targets(depth, cfg)
+    assert batch.shape == (3, 2, 64)
+    for i in range(3):
+        for j in range(2):
+            np.testing.assert_array_equal(batch[i, j], depth_targets(depth[i, j], cfg))
+
+
 def test_quantile_bin_edges():
     edges = quantile_bin_edges(np.concatenate([np.linspace(0, 8, 80001), [np.inf, np.nan]]), 8)
     np.testing.assert_allclose(edges, [1, 2, 3, 4, 5, 6, 7], atol=1e-3)
@@ -212,15 +225,16 @@ def test_losses_known_values_at_uniform_logits():
                        torch.zeros(T, B, 64, 8), torch.zeros(T, B), state=())
     adv = np.arange(6, dtype=np.float32).reshape(T, B)                 # mean 2.5
     L = a3c_losses(out, np.zeros((T, B)), np.full((T, B), 3.0), adv,
-                   np.zeros((T, B, 64)), np.ones((T, B)), cfg)
+                   np.zeros((T, B, 64)), np.ones((T, B)))
     assert math.isclose(L["policy"].item(), math.log(4) * 2.5, rel_tol=1e-6)
     assert math.isclose(L["value"].item(), 0.5 * 4.0, rel_tol=1e-6)
     assert math.isclose(L["entropy"].item(), math.log(4), rel_tol=1e-6)
     assert math.isclose(L["depth1"].item(), math.log(8), rel_tol=1e-6)
     assert math.isclose(L["loop"].item(), math.log(2), rel_tol=1e-6)
-    expected = (L["policy"] + 0.5 * L["value"] - 1e-3 * L["entropy"]
-                + 33 * L["depth1"] + 33 * L["depth2"] + L["loop"])
-    assert math.isclose(L["total"].item(), expected.item(), rel_tol=1e-6)
+    config = A3CConfig(entropy_coef=0.01, depth1_coef=2.0, depth2_coef=3.0, loop_coef=0.5)
+    expected = (math.log(4) * 2.5 + 0.5 * 2.0 - 0.01 * math.log(4)
+                + 2 * math.log(8) + 3 * math.log(8) + 0.5 * math.log(2))
+    assert math.isclose(total_loss(L, config).item(), expected, rel_tol=1e-6)
 
 
 @pytest.mark.parametrize("aux", [True, False])
@@ -236,11 +250,11 @@ def test_losses_finite_and_gradients_reach_all_parameters(aux):
     targets = torch.randint(0, 8, (T, B, 64), generator=g) if aux else None
     labels = (torch.rand(T, B, generator=g) > 0.5).float() if aux else None
     L = a3c_losses(out, torch.randint(0, 4, (T, B), generator=g), torch.randn(T, B, generator=g),
-                   torch.randn(T, B, generator=g), targets, labels, cfg)
-    assert set(L) == {"policy", "value", "entropy", "depth1", "depth2", "loop", "total"}
+                   torch.randn(T, B, generator=g), targets, labels)
+    assert set(L) == {"policy", "value", "entropy", "depth1", "depth2", "loop"}
     assert all(v.dim() == 0 and torch.isfinite(v) for v in L.values())
     assert (L["depth1"].item() > 0) == aux and (L["loop"].item() > 0) == aux
-    L["total"].backward()
+    total_loss(L, A3CConfig()).backward()
     names = [n for n, _ in model.named_parameters()]
     assert any(n.startswith("depth2_head") for n in names) == aux
     for name, p in model.named_parameters():

@@ -6,15 +6,20 @@ One file, readable top to bottom:
 2. :class:`NavA3C`: the network.  ``forward`` runs time-major sequences ``(T, B, ...)`` through
    ``nn.LSTM`` (the learner's fast path, with per-step episode resets); ``step`` acts one step
    with the same weights.
-3. The auxiliary targets, as pure numpy: :func:`depth_targets`, :func:`loop_closure_labels`
-   (and :func:`quantile_bin_edges` to refit the depth bins to data).
-4. The losses: :func:`n_step_returns` (numpy) and :func:`a3c_losses` (torch).
+3. Acting: :func:`policy_step` (a batch of agents, one fast LSTM-cell step) and
+   :func:`choose_actions`.
+4. The auxiliary targets, as pure numpy: :func:`depth_targets` (a batch of depth images at once),
+   :func:`loop_closure_labels` for an episode and :class:`LoopClosureTracker` step by step for a
+   batch (and :func:`quantile_bin_edges` to refit the depth bins to data).
+5. The losses: :func:`n_step_returns` (numpy) and :func:`a3c_losses` (torch, one scalar per term;
+   the trainer weighs them).
 
-Network (``e`` is the encoder output, ``r`` the previous reward, ``a`` the previous action)::
+Network (``e`` is the encoder output, ``r`` the previous reward x ``reward_input_scale``, ``a``
+the previous action, ``v`` the optional egocentric velocity)::
 
     rgb (84x84x3 uint8) -> /255 -> conv 16 8x8 s4 -> ReLU -> conv 32 4x4 s2 -> ReLU -> fc 256 -> ReLU = e
-    LSTM1 (256) <- [e, r]                  -> D1 depth head (from LSTM1's output by default)
-    LSTM2 (64)  <- [e, LSTM1, one_hot(a)]  -> policy logits, value, D2 depth head, L loop head
+    LSTM1 (256) <- [e, r]                     -> D1 depth head (from LSTM1's output by default)
+    LSTM2 (64)  <- [e, LSTM1, one_hot(a), v]  -> policy logits, value, D2 depth head, L loop head
 
 The recurrent state is the tuple ``(h1, c1, h2, c2)`` of ``(B, hidden)`` tensors.
 """
@@ -31,12 +36,29 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from mjnav.geometry import GEOMETRY
+
 State = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 
 
 # ----------------------------------------------------------------------------------------------
 # 1. Configuration
 # ----------------------------------------------------------------------------------------------
+
+def depth_crop_for(image_size: int, grid: tuple[int, int] = (4, 16)) -> tuple[int, int, int, int]:
+    """NavA3C's depth crop scaled to ``image_size``: (32, 52, 2, 82) at 84, (12, 20, 0, 32) at 32.
+
+    Rows: about 20/84 of the image, centred on the horizon (the camera is level), a multiple of
+    the grid's rows.  Columns: the widest central multiple of the grid's columns.
+    """
+    rows, cols = grid
+    height = max(rows, int(round(image_size * 20 / 84 / rows)) * rows)
+    width = (image_size // cols) * cols
+    if width == 0 or height > image_size:
+        raise ValueError(f"image_size={image_size} is too small for a {rows}x{cols} depth grid")
+    r0, c0 = (image_size - height) // 2, (image_size - width) // 2
+    return (r0, r0 + height, c0, c0 + width)
+
 
 @dataclass
 class NavA3CConfig:
@@ -79,12 +101,13 @@ class NavA3CConfig:
     # Mirowski: predict a 4x16 low-resolution depth map, cropped to the image's central band,
     # each cell classified into 8 bins (so 64 cells x 8 classes).
     depth_grid: tuple[int, int] = (4, 16)
-    # Crop of the 84x84 depth image as (row0, row1, col0, col1), half-open.  Rows 32:52 are the
-    # 20 rows centred on the horizon (row 42 for a level camera), where the image sees walls,
-    # not floor or ceiling; cols 2:82 are the central 80 columns (84 is not a multiple of 16).
-    # 20x80 splits into 4x16 blocks of 5x5 pixels; each cell's depth is its block's median (robust
-    # where a block straddles a wall edge: 13% of blocks span a >1.5x depth ratio in mjnav mazes).
-    depth_crop: tuple[int, int, int, int] = (32, 52, 2, 82)
+    # Crop of the depth image as (row0, row1, col0, col1), half-open; None: depth_crop_for()'s
+    # rule, (32, 52, 2, 82) at 84x84.  Rows 32:52 are the 20 rows centred on the horizon (row 42
+    # for a level camera), where the image sees walls, not floor or ceiling; cols 2:82 are the
+    # central 80 columns (84 is not a multiple of 16).  20x80 splits into 4x16 blocks of 5x5
+    # pixels; each cell's depth is its block's median (robust where a block straddles a wall
+    # edge: 13% of blocks span a >1.5x depth ratio in mjnav mazes).
+    depth_crop: tuple[int, int, int, int] | None = None
     depth_bins: int = 8             # Mirowski: 8 depth classes.
     # Bin edges in metres (depth_bins - 1 interior edges; bin k is [edge[k-1], edge[k]) with
     # bin 0 open below and the last bin open above).  Mirowski applied a power (x^10)
@@ -118,21 +141,25 @@ class NavA3CConfig:
     # integration.
     loop_max_gap: int | None = None
 
-    # --- loss weights -------------------------------------------------------------------------
-    value_coef: float = 0.5         # As in ikostrikov/pytorch-a3c (and DeepMind's baseline cost 0.5).
-    entropy_coef: float = 1e-3      # Inside the range Mirowski sampled for the entropy cost
-                                    # (log-uniform, ~5e-4 to 1e-2); Atari A3C's 0.01 is the top.
-    # Mirowski report beta_d = 33 for depth and beta_l = 1 for loop closure (values as recalled
-    # in this project's brief; check their appendix before quoting).  Every term here is a mean
-    # over steps (and, for depth, over the 64 cells), so a time-sum convention in theirs does
-    # not change the RL/auxiliary ratio; if their depth loss summed the 64 cells, theirs is
-    # effectively 64x larger.  A candidate for a small sweep.
-    depth1_coef: float = 33.0
-    depth2_coef: float = 33.0
-    loop_coef: float = 1.0
+    # Loop labels ignore what came before a respawn: the goal's teleport is no path the agent
+    # walked, and counting it made 70-94% of steps positive (a random walk on 9x9 maps with
+    # respawns); after a respawn the label only looks at places visited since.
+    loop_reset_on_respawn: bool = True
+
+    # --- inputs -------------------------------------------------------------------------------
+    # The previous reward enters LSTM1 times this.  Raw rewards are +10 for a goal, so 0.1 puts
+    # a goal at 1, the scale of the other inputs (ReLU features, one-hot actions); 1.0 is the
+    # raw reward of Mirowski's and Dhiman's network.
+    reward_input_scale: float = 0.1
+    # Mirowski et al. feed the agent-relative velocity to LSTM2 ("+v"); the paper's NavA3C+D1D2L
+    # does not, so off by default.  Given as (forward, leftward, yaw rate) divided by the
+    # agent's top speeds, so each is in [-1, 1].
+    velocity_input: bool = False
 
     def __post_init__(self):
         self.depth_grid = tuple(int(v) for v in self.depth_grid)
+        if self.depth_crop is None:
+            self.depth_crop = depth_crop_for(self.image_size, self.depth_grid)
         self.depth_crop = tuple(int(v) for v in self.depth_crop)
         self.depth_bin_edges = tuple(float(v) for v in self.depth_bin_edges)
         if self.depth1_input not in ("lstm1", "encoder"):
@@ -154,6 +181,16 @@ class NavA3CConfig:
             raise ValueError("loop_min_gap must be >= 1 (an earlier step)")
         if self.loop_max_gap is not None and self.loop_max_gap < self.loop_min_gap:
             raise ValueError("loop_max_gap must be None or >= loop_min_gap")
+        if not isinstance(self.reward_input_scale, (int, float)) or not math.isfinite(self.reward_input_scale):
+            raise ValueError(f"reward_input_scale must be a finite number, got {self.reward_input_scale!r}")
+        for name in ("depth1", "depth2", "loop_closure", "loop_reset_on_respawn", "velocity_input"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+
+    @property
+    def velocity_size(self) -> int:
+        """Width of the velocity input of LSTM2 (3, or 0 when off)."""
+        return 3 if self.velocity_input else 0
 
     @property
     def depth_cells(self) -> int:
@@ -227,7 +264,8 @@ class NavA3C(nn.Module):
             layer_init(nn.Linear(cfg.conv2_channels * size * size, cfg.fc_size)), nn.ReLU(),
         )
         self.lstm1 = nn.LSTM(cfg.fc_size + 1, cfg.lstm1_size)
-        self.lstm2 = nn.LSTM(cfg.fc_size + cfg.lstm1_size + cfg.num_actions, cfg.lstm2_size)
+        self.lstm2 = nn.LSTM(cfg.fc_size + cfg.lstm1_size + cfg.num_actions + cfg.velocity_size,
+                             cfg.lstm2_size)
         for lstm in (self.lstm1, self.lstm2):
             for name, param in lstm.named_parameters():
                 if "bias" in name:
@@ -249,25 +287,46 @@ class NavA3C(nn.Module):
         z2 = torch.zeros(batch_size, self.config.lstm2_size, device=p.device, dtype=p.dtype)
         return (z1, z1.clone(), z2, z2.clone())
 
-    def forward(self, rgb, prev_action, prev_reward, state: State, done_mask=None) -> NavA3COutput:
+    def encode(self, rgb) -> torch.Tensor:
+        """Encoder features ``(N, fc_size)`` of ``(N, H, W, 3)`` images (uint8; any dtype is scaled by 1/255)."""
+        rgb = torch.as_tensor(rgb, device=next(self.parameters()).device)
+        # Scale the contiguous (N, H, W, 3) array, then view it as NCHW: converting the permuted
+        # view instead measured 2.7x slower for a (168, 84, 84, 3) batch (strided copies).
+        x = rgb.float().mul_(1.0 / 255.0) if rgb.dtype == torch.uint8 else rgb.float() * (1.0 / 255.0)
+        return self.encoder(x.permute(0, 3, 1, 2))
+
+    def _lstm_inputs(self, e, prev_action, prev_reward, velocity):
+        """LSTM1's and LSTM2's non-recurrent inputs for features ``e`` (..., fc)."""
+        cfg = self.config
+        lead = e.shape[:-1]
+        r = torch.as_tensor(prev_reward, dtype=e.dtype, device=e.device).reshape(*lead, 1)
+        prev_action = torch.as_tensor(prev_action, device=e.device).long().reshape(lead)
+        a = F.one_hot(prev_action.clamp(min=0), cfg.num_actions).to(e.dtype)
+        a = a * (prev_action >= 0).unsqueeze(-1).to(e.dtype)
+        extra = [a]
+        if cfg.velocity_input:
+            if velocity is None:
+                raise ValueError("this NavA3C takes the velocity input (velocity_input=True); pass velocity")
+            extra.append(torch.as_tensor(velocity, dtype=e.dtype, device=e.device).reshape(*lead, 3))
+        return torch.cat([e, r * cfg.reward_input_scale], dim=-1), torch.cat(extra, dim=-1)
+
+    def forward(self, rgb, prev_action, prev_reward, state: State, done_mask=None,
+                velocity=None) -> NavA3COutput:
         """Runs time-major sequences through the network.
 
         ``rgb``: (T, B, H, W, 3), uint8 (any dtype is scaled by 1/255).  ``prev_action``: (T, B)
-        ints, -1 for none (a zero one-hot).  ``prev_reward``: (T, B).  ``state``: the state
-        before step 0.  ``done_mask``: optional (T, B) bools, True where a step is the first of a
-        new episode; the state is zeroed before such a step, exactly as step-by-step acting
-        with a reset would do.  Each LSTM runs over the whole run of steps between resets.
+        ints, -1 for none (a zero one-hot).  ``prev_reward``: (T, B), raw rewards.  ``state``:
+        the state before step 0.  ``done_mask``: optional (T, B) bools, True where a step is the
+        first of a new episode; the state is zeroed before such a step, exactly as step-by-step
+        acting with a reset would do.  ``velocity``: (T, B, 3), needed when the config's
+        ``velocity_input`` is on (see :func:`velocity_features`).  Each LSTM runs over the whole
+        run of steps between resets.
         """
         cfg = self.config
         rgb = torch.as_tensor(rgb, device=next(self.parameters()).device)
         T, B = rgb.shape[:2]
-        x = rgb.reshape(T * B, *rgb.shape[2:]).permute(0, 3, 1, 2).float() / 255.0
-        e = self.encoder(x).reshape(T, B, -1)
-        prev_reward = torch.as_tensor(prev_reward, dtype=e.dtype, device=e.device).reshape(T, B, 1)
-        prev_action = torch.as_tensor(prev_action, device=e.device).long().reshape(T, B)
-        a = F.one_hot(prev_action.clamp(min=0), cfg.num_actions).to(e.dtype)
-        a = a * (prev_action >= 0).unsqueeze(-1).to(e.dtype)
-        x1 = torch.cat([e, prev_reward], dim=-1)
+        e = self.encode(rgb.reshape(T * B, *rgb.shape[2:])).reshape(T, B, -1)
+        x1, extra = self._lstm_inputs(e, prev_action, prev_reward, velocity)
 
         # Split the sequence where any row starts an episode; inside a segment nothing resets.
         starts = [0]
@@ -282,7 +341,7 @@ class NavA3C(nn.Module):
                 keep = (~done_mask[t0]).to(e.dtype).view(1, B, 1)
                 h1, c1, h2, c2 = h1 * keep, c1 * keep, h2 * keep, c2 * keep
             y1, (h1, c1) = self.lstm1(x1[t0:t1], (h1, c1))
-            y2, (h2, c2) = self.lstm2(torch.cat([e[t0:t1], y1, a[t0:t1]], dim=-1), (h2, c2))
+            y2, (h2, c2) = self.lstm2(torch.cat([e[t0:t1], y1, extra[t0:t1]], dim=-1), (h2, c2))
             out1.append(y1)
             out2.append(y2)
         y1, y2 = torch.cat(out1), torch.cat(out2)
@@ -299,7 +358,7 @@ class NavA3C(nn.Module):
             state=(h1[0], c1[0], h2[0], c2[0]),
         )
 
-    def step(self, rgb, prev_action, prev_reward, state: State, done=None) -> NavA3COutput:
+    def step(self, rgb, prev_action, prev_reward, state: State, done=None, velocity=None) -> NavA3COutput:
         """One acting step for a batch: ``rgb`` (B, H, W, 3), ``prev_action`` (B,), ``prev_reward`` (B,).
 
         The same weights and code as :meth:`forward` with T = 1; outputs have no time axis.
@@ -308,28 +367,73 @@ class NavA3C(nn.Module):
         prev_action = torch.as_tensor(prev_action).reshape(1, -1)
         prev_reward = torch.as_tensor(prev_reward).reshape(1, -1)
         done = None if done is None else torch.as_tensor(done).reshape(1, -1)
-        out = self.forward(torch.as_tensor(rgb).unsqueeze(0), prev_action, prev_reward, state, done)
+        velocity = None if velocity is None else torch.as_tensor(velocity).reshape(1, -1, 3)
+        out = self.forward(torch.as_tensor(rgb).unsqueeze(0), prev_action, prev_reward, state, done,
+                           velocity)
         return NavA3COutput(*(None if v is None else v[0] for v in out[:5]), state=out.state)
 
 
 # ----------------------------------------------------------------------------------------------
-# 3. Auxiliary targets (numpy)
+# 3. Acting
+# ----------------------------------------------------------------------------------------------
+
+def velocity_features(velocity) -> np.ndarray:
+    """The env's ``velocity`` observation(s) (..., 3) as the network's input: divided by top speeds."""
+    top = np.array([GEOMETRY.forward_speed, GEOMETRY.strafe_speed, GEOMETRY.turn_speed], np.float32)
+    return np.asarray(velocity, dtype=np.float32) / top
+
+
+def policy_step(model: NavA3C, rgb, prev_action, prev_reward, state: State, velocity=None):
+    """One acting step for a batch of B agents: ``(logits (B, A), value (B,), new state)``.
+
+    The math of ``model.step`` without the auxiliary heads, with the LSTMs as
+    ``torch.lstm_cell`` on the weights of ``model``'s ``nn.LSTM`` layers (``nn.LSTM`` on a
+    single step costs ~0.5 ms on CPU, the cell ~0.1 ms).  ``rgb``: (B, H, W, 3) uint8;
+    ``prev_action``, ``prev_reward``: (B,); ``velocity``: (B, 3) features when the model takes
+    them.  Call it under ``torch.no_grad()`` when acting.
+    """
+    e = model.encode(np.ascontiguousarray(rgb))
+    x1, extra = model._lstm_inputs(e, np.asarray(prev_action), np.asarray(prev_reward, np.float32),
+                                   velocity)
+    h1, c1, h2, c2 = state
+    l1, l2 = model.lstm1, model.lstm2
+    h1, c1 = torch.lstm_cell(x1, (h1, c1), l1.weight_ih_l0, l1.weight_hh_l0, l1.bias_ih_l0, l1.bias_hh_l0)
+    h2, c2 = torch.lstm_cell(torch.cat([e, h1, extra], dim=1), (h2, c2), l2.weight_ih_l0,
+                             l2.weight_hh_l0, l2.bias_ih_l0, l2.bias_hh_l0)
+    return model.policy(h2), model.value(h2)[:, 0], (h1, c1, h2, c2)
+
+
+def choose_actions(logits: torch.Tensor, rng: np.random.Generator, greedy: bool = False) -> np.ndarray:
+    """Actions (B,) int64 from policy logits (B, A): sampled with ``rng``, or the most likely."""
+    if greedy:
+        return torch.argmax(logits, dim=-1).numpy().astype(np.int64)
+    p = F.softmax(logits.double(), dim=-1).numpy()
+    u = rng.random((len(p), 1))
+    return np.minimum((np.cumsum(p, axis=1) <= u).sum(axis=1), p.shape[1] - 1).astype(np.int64)
+
+
+# ----------------------------------------------------------------------------------------------
+# 4. Auxiliary targets (numpy)
 # ----------------------------------------------------------------------------------------------
 
 def depth_targets(depth: np.ndarray, config: NavA3CConfig) -> np.ndarray:
-    """Depth classes of one metric depth image: int64 (cells,), row-major over the grid.
+    """Depth classes of metric depth images (..., H, W): int64 (..., cells), row-major over the grid.
 
-    ``depth`` (H, W) metres is cropped to ``config.depth_crop``, split into ``depth_grid``
-    blocks, each block's median depth (non-finite values count as ``max_depth``) classified by
-    ``depth_bin_edges``: class k means ``edge[k-1] <= d < edge[k]``.
+    Each image is cropped to ``config.depth_crop``, split into ``depth_grid`` blocks, each
+    block's median depth (non-finite values count as ``max_depth``) classified by
+    ``depth_bin_edges``: class k means ``edge[k-1] <= d < edge[k]``.  A whole rollout's
+    images go in one call.
     """
-    depth = np.asarray(depth, dtype=np.float64)
+    depth = np.asarray(depth, dtype=np.float32)
     r0, r1, c0, c1 = config.depth_crop
     rows, cols = config.depth_grid
-    crop = depth[r0:r1, c0:c1]
-    crop = np.where(np.isfinite(crop), crop, config.max_depth)
-    blocks = np.median(crop.reshape(rows, (r1 - r0) // rows, cols, (c1 - c0) // cols), axis=(1, 3))
-    return np.digitize(blocks.reshape(-1), np.asarray(config.depth_bin_edges)).astype(np.int64)
+    lead = depth.shape[:-2]
+    crop = depth[..., r0:r1, c0:c1]
+    crop = np.where(np.isfinite(crop), crop, np.float32(config.max_depth))
+    blocks = crop.reshape(*lead, rows, (r1 - r0) // rows, cols, (c1 - c0) // cols)
+    blocks = np.moveaxis(blocks, -3, -2).reshape(*lead, rows * cols, -1)
+    medians = np.median(blocks, axis=-1)
+    return np.digitize(medians, np.asarray(config.depth_bin_edges, np.float32)).astype(np.int64)
 
 
 def quantile_bin_edges(depth_samples: np.ndarray, num_bins: int = 8) -> tuple[float, ...]:
@@ -343,14 +447,16 @@ def quantile_bin_edges(depth_samples: np.ndarray, num_bins: int = 8) -> tuple[fl
     return tuple(float(v) for v in np.quantile(x, np.linspace(0, 1, num_bins + 1)[1:-1]))
 
 
-def loop_closure_labels(positions: np.ndarray, config: NavA3CConfig) -> np.ndarray:
+def loop_closure_labels(positions: np.ndarray, config: NavA3CConfig, respawns=None) -> np.ndarray:
     """Loop-closure labels of one episode: float32 (T,), 1.0 at step t when the agent closes a loop.
 
     Step t closes a loop when some earlier step s (``loop_min_gap <= t - s``, and ``<=
     loop_max_gap`` unless that is None) has
     ``|p_t - p_s| < loop_eta1`` and some step u between them has ``|p_u - p_s| > loop_eta2``.
-    ``positions``: (T, 2) (or (T, >=2); only x, y are used).  O(T^2) memory and time:
-    a few tens of milliseconds for T = 1200.
+    ``positions``: (T, 2) (or (T, >=2); only x, y are used).  ``respawns``: optional (T,) bools,
+    True where the agent was respawned onto that position; with ``loop_reset_on_respawn`` the
+    steps before it are forgotten (s must be at or after the latest respawn up to t).
+    O(T^2) memory and time: a few tens of milliseconds for T = 1200.
     """
     p = np.asarray(positions, dtype=np.float64).reshape(len(positions), -1)[:, :2]
     T = len(p)
@@ -365,11 +471,70 @@ def loop_closure_labels(positions: np.ndarray, config: NavA3CConfig) -> np.ndarr
     closes = (dist < config.loop_eta1) & (farthest > config.loop_eta2) & (gap >= config.loop_min_gap)
     if config.loop_max_gap is not None:
         closes &= gap <= config.loop_max_gap
+    if respawns is not None and config.loop_reset_on_respawn:
+        marks = np.where(np.asarray(respawns, dtype=bool), np.arange(T), 0)
+        closes &= s_idx >= np.maximum.accumulate(marks)[:, None]
     return closes.any(axis=1).astype(np.float32)
 
 
+class LoopClosureTracker:
+    """Loop-closure labels of B concurrent episodes, one step at a time (equal to ``loop_closure_labels``).
+
+    Keeps each episode's positions and, for every earlier step s, the farthest the agent has been
+    from p_s since; a step of all B episodes costs one O(B t) numpy pass instead of the O(t^2)
+    episode matrix.
+    """
+
+    def __init__(self, config: NavA3CConfig, batch: int = 1, capacity: int = 1024):
+        """Tracks ``batch`` episodes, each with room for ``capacity`` steps (it grows as needed)."""
+        self.config = config
+        self._p = np.zeros((batch, capacity, 2))
+        self._far = np.zeros((batch, capacity))
+        self.n = np.zeros(batch, dtype=np.int64)
+
+    def reset(self, rows=None) -> None:
+        """Starts new episodes in ``rows`` (default: all); their history is forgotten."""
+        if rows is None:
+            self.n[:] = 0
+        else:
+            self.n[rows] = 0
+
+    def add(self, xy, respawned=None) -> np.ndarray:
+        """Appends every episode's next position (B, 2); returns their labels (B,) float32.
+
+        ``respawned`` (B,) bools: rows whose agent was just respawned; with
+        ``loop_reset_on_respawn`` their history restarts at this position.
+        """
+        cfg = self.config
+        if respawned is not None and cfg.loop_reset_on_respawn:
+            self.n[np.asarray(respawned, dtype=bool)] = 0
+        xy = np.asarray(xy, dtype=np.float64).reshape(len(self.n), -1)[:, :2]
+        t = self.n.copy()
+        if t.max() >= self._p.shape[1]:
+            self._p = np.concatenate([self._p, np.zeros_like(self._p)], axis=1)
+            self._far = np.concatenate([self._far, np.zeros_like(self._far)], axis=1)
+        rows = np.arange(len(t))
+        self._p[rows, t] = xy
+        self._far[rows, t] = 0.0
+        self.n += 1
+        width = int(t.max())
+        if width == 0:
+            return np.zeros(len(t), dtype=np.float32)
+        past = self._p[:, :width]
+        dist = np.hypot(past[..., 0] - xy[:, None, 0], past[..., 1] - xy[:, None, 1])
+        s = np.arange(width)[None, :]
+        valid = s < t[:, None]
+        far = np.where(valid, np.maximum(self._far[:, :width], dist), 0.0)
+        self._far[:, :width] = far
+        gap = t[:, None] - s
+        ok = valid & (gap >= cfg.loop_min_gap)
+        if cfg.loop_max_gap is not None:
+            ok &= gap <= cfg.loop_max_gap
+        return np.any(ok & (dist < cfg.loop_eta1) & (far > cfg.loop_eta2), axis=1).astype(np.float32)
+
+
 # ----------------------------------------------------------------------------------------------
-# 4. Returns and losses
+# 5. Returns and losses
 # ----------------------------------------------------------------------------------------------
 
 def discounts_from_dones(dones: np.ndarray, gamma: float) -> np.ndarray:
@@ -401,19 +566,21 @@ def n_step_returns(rewards, values, bootstrap_value, discounts) -> tuple[np.ndar
     return returns.astype(np.float32), advantages.astype(np.float32)
 
 
-def a3c_losses(output: NavA3COutput, actions, returns, advantages, depth_targets, loop_labels,
-               config: NavA3CConfig) -> dict[str, torch.Tensor]:
-    """A3C and auxiliary losses of a ``forward`` output over (T, B) steps, each a scalar tensor.
+LOSS_TERMS = ("policy", "value", "entropy", "depth1", "depth2", "loop")
+
+
+def a3c_losses(output: NavA3COutput, actions, returns, advantages, depth_targets, loop_labels
+               ) -> dict[str, torch.Tensor]:
+    """A3C and auxiliary loss terms of a ``forward`` output over (T, B) steps, each a scalar tensor.
 
     ``actions`` (T, B) ints; ``returns``, ``advantages`` (T, B) (treated as constants);
     ``depth_targets`` (T, B, cells) int classes, used by D1 and D2; ``loop_labels`` (T, B) in
     {0, 1}.  Numpy or torch inputs.  Targets of a head that is off may be None.  Every term is
-    a mean over steps (depth also over cells):
+    a mean over steps (depth also over cells), one per name of :data:`LOSS_TERMS`:
 
     ``policy = -mean(log pi(a) * advantage)``, ``value = 0.5 * mean((return - V)^2)``,
-    ``entropy = mean(H(pi))``, ``depth1``/``depth2`` cross-entropy, ``loop`` BCE with logits
-    (each 0 when its head is off), and ``total = policy + value_coef * value - entropy_coef *
-    entropy + depth1_coef * depth1 + depth2_coef * depth2 + loop_coef * loop``.
+    ``entropy = mean(H(pi))``, ``depth1``/``depth2`` cross-entropy and ``loop`` BCE with
+    logits (each 0 when its head is off).  The trainer weighs them into its total.
     """
     logits = output.logits
     dev = logits.device
@@ -444,8 +611,9 @@ def a3c_losses(output: NavA3COutput, actions, returns, advantages, depth_targets
             raise ValueError("loop-closure head is on but loop_labels is None")
         labels = torch.as_tensor(loop_labels, device=dev, dtype=logits.dtype)
         losses["loop"] = F.binary_cross_entropy_with_logits(output.loop_logit, labels)
-    losses["total"] = (losses["policy"] + config.value_coef * losses["value"]
-                       - config.entropy_coef * losses["entropy"]
-                       + config.depth1_coef * losses["depth1"] + config.depth2_coef * losses["depth2"]
-                       + config.loop_coef * losses["loop"])
     return losses
+
+
+def non_finite_parameters(model: nn.Module) -> list[str]:
+    """Names of ``model``'s parameters holding a NaN or infinity (empty when all are finite)."""
+    return [name for name, p in model.named_parameters() if not bool(torch.isfinite(p).all())]

@@ -34,7 +34,7 @@ from mjnav import maps, mjcf, textures
 from mjnav.checks import check_int
 from mjnav.geometry import GEOMETRY
 from mjnav.maze import Cell, Maze
-from mjnav.render import Renderer
+from mjnav.render import Renderer, SharedContext
 
 DEFAULT_MAP_SET = "09x09-training"
 DEFAULT_MAP_ID = 127  # The first of the paper's ten static-map maps.
@@ -332,14 +332,16 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
                       train_map_ids=None, maze: Maze | str | None = None, random=None, apple_prob: float = 0.25,
                       random_textures: bool = True, image_size: int = 84, episode_steps: int = 1200,
                       goal_cell: Cell | None = None, spawn_cell: Cell | None = None,
-                      action_set: str = "paper4", environment_kwargs=None) -> Environment:
+                      action_set: str = "paper4", gl_context: SharedContext | None = None,
+                      environment_kwargs=None) -> Environment:
     """Validates every argument, then compiles the model and builds the environment.
 
     ``map_id`` picks the map of the static-map stages; ``train_map_ids`` (default: the whole map
     set) is the pool that the random-map stage draws a map from each episode.  ``maze`` (a
     :class:`~mjnav.maze.Maze` or its entity text) replaces the map set on static-map stages, for
     hand-made mazes.  ``goal_cell`` and ``spawn_cell`` override the map's ``G`` / ``P`` on stages
-    where they are static.
+    where they are static.  ``gl_context`` (a :class:`~mjnav.render.SharedContext`) lets
+    environments stepped by one thread share one GL context, as a training worker's batch does.
     """
     if stage_name not in STAGES:
         raise ValueError(f"unknown nav_maze task {stage_name!r}; tasks: {', '.join(STAGES)}")
@@ -383,7 +385,9 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
     max_apples = int(np.floor(apple_prob * (rows - 2) * (cols - 2) + 0.5))
     maze_model = mjcf.compile_model(first.shape, max_apples)
     physics = Physics.from_model(wrapper.MjModel(maze_model.model))
-    renderer = Renderer(maze_model.model)
+    if gl_context is not None and not isinstance(gl_context, SharedContext):
+        raise ValueError(f"gl_context must be a mjnav.render.SharedContext, got {type(gl_context).__name__}")
+    renderer = Renderer(maze_model.model, context=gl_context)
     task = NavMaze(stage, maze_model, renderer, first, map_set, map_ids, action_set, apple_prob,
                    random_textures, image_size, episode_steps, goal_cell, spawn_cell, random=random)
     return Environment(physics, task, n_sub_steps=GEOMETRY.n_sub_steps, **(environment_kwargs or {}))

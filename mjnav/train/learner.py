@@ -1,0 +1,94 @@
+"""Learning from a rollout: GAE(lambda) returns, the weighted A3C + auxiliary loss, the Hogwild hand-off.
+
+One update of a worker (ikostrikov/pytorch-a3c's loop, batched over the worker's K
+environments)::
+
+    sync_from(local, shared)                     # copy the shared weights
+    ro = actor.collect(T)                        # (T, K) steps under no_grad
+    losses = learn(local, ro, config)            # one forward over (T + 1, K), from ro.state0
+    losses["total"].backward()
+    apply_gradients(local, shared, clip)         # the local grads become the shared params' grads
+    optimizer.step()                             # the shared optimizer, no lock (Hogwild)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from mjnav.agents.nav_a3c import NavA3C, NavA3COutput, a3c_losses, depth_targets
+from mjnav.train.config import A3CConfig
+
+
+def gae_returns(rewards, ended, final_values, values, bootstrap_value, gamma: float, lam: float):
+    """GAE(lambda) advantages and their returns (advantage + value) of a rollout, float32.
+
+    ``rewards``, ``ended``, ``final_values``, ``values``: (T,) or (T, K); ``bootstrap_value``: V
+    of the observation after the rollout, () or (K,).  A step that ended its episode looks ahead
+    to ``final_values`` (the env's discount x V(final observation): a time limit bootstraps, a
+    terminal has 0) and nothing after it; other steps to the next step's value.
+    ``delta_t = r_t + gamma * V_next - V_t``, ``A_t = delta_t + gamma * lam * A_{t+1}`` within an
+    episode.  ``lam = 1`` gives plain n-step returns (Mnih et al.'s A3C).
+    """
+    rewards = np.asarray(rewards, np.float64)
+    ended = np.asarray(ended, dtype=bool)
+    values = np.asarray(values, np.float64)
+    next_values = np.concatenate([values[1:], np.asarray(bootstrap_value, np.float64)[None]], axis=0)
+    next_values = np.where(ended, np.asarray(final_values, np.float64), next_values)
+    deltas = rewards + gamma * next_values - values
+    advantages = np.empty_like(deltas)
+    running = np.zeros(deltas.shape[1:])
+    for t in reversed(range(len(deltas))):
+        running = deltas[t] + gamma * lam * np.where(ended[t], 0.0, running)
+        advantages[t] = running
+    return (advantages + values).astype(np.float32), advantages.astype(np.float32)
+
+
+def total_loss(losses: dict[str, torch.Tensor], config: A3CConfig) -> torch.Tensor:
+    """``policy + value_coef * value - entropy_coef * entropy + depth and loop terms``."""
+    return (losses["policy"] + config.value_coef * losses["value"]
+            - config.entropy_coef * losses["entropy"]
+            + config.depth1_coef * losses["depth1"] + config.depth2_coef * losses["depth2"]
+            + config.loop_coef * losses["loop"])
+
+
+def learn(model: NavA3C, ro, config: A3CConfig):
+    """The losses of rollout ``ro`` from one ``model.forward`` over its T + 1 observations.
+
+    The extra observation is the one after the rollout: its value is the bootstrap (detached);
+    its other outputs are dropped.  Rewards are scaled by ``config.reward_scale`` in the
+    returns.  Returns ``(losses, returns, advantages)``: :func:`a3c_losses`' terms plus
+    ``total`` (to backpropagate), and the (T, K) numpy targets used.
+    """
+    T = ro.actions.shape[0]
+    net = model.config
+    out = model(torch.from_numpy(ro.rgb), torch.from_numpy(ro.prev_action),
+                torch.from_numpy(ro.prev_reward), ro.state0, done_mask=torch.from_numpy(ro.first),
+                velocity=torch.from_numpy(ro.velocity) if net.velocity_input else None)
+    values = out.value.detach().double().numpy()
+    returns, advantages = gae_returns(ro.rewards * config.reward_scale, ro.ended, ro.final_values,
+                                      values[:T], values[T], config.gamma, config.gae_lambda)
+    head = NavA3COutput(*(None if v is None else v[:T] for v in out[:5]), state=out.state)
+    depth = depth_targets(ro.depth[:T], net) if (net.depth1 or net.depth2) else None
+    losses = a3c_losses(head, ro.actions, returns, advantages, depth, ro.loop[:T])
+    losses["total"] = total_loss(losses, config)
+    return losses, returns, advantages
+
+
+def sync_from(local: NavA3C, shared: NavA3C) -> None:
+    """Copies the shared weights into the local model."""
+    with torch.no_grad():
+        for lp, sp in zip(local.parameters(), shared.parameters()):
+            lp.copy_(sp)
+
+
+def apply_gradients(local: NavA3C, shared: NavA3C, max_norm: float) -> float:
+    """Clips the local gradients and hands them to the shared params; returns the norm before clipping.
+
+    Assigns on EVERY update.  (The classic bug, ``if shared.grad is not None: return``, keeps the
+    first update's gradient tensor, stale once ``zero_grad`` sets gradients to None.)
+    """
+    norm = float(torch.nn.utils.clip_grad_norm_(local.parameters(), max_norm))
+    for lp, sp in zip(local.parameters(), shared.parameters()):
+        sp.grad = lp.grad
+    return norm

@@ -1,0 +1,123 @@
+"""A training run's progress: ``progress.csv``, TensorBoard event files and a progress bar."""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from mjnav.agents.nav_a3c import LOSS_TERMS
+
+LOSS_NAMES = ("total", *LOSS_TERMS)
+
+PROGRESS_FIELDS = ("step", "wall_time", "steps_per_s", "updates", "episodes", "episode_reward",
+                   "goals", "episode_length", *(f"loss_{k}" for k in LOSS_NAMES), "grad_norm",
+                   "grad_clipped", "loop_positive", "worker_restarts")
+
+
+class RunLog:
+    """progress.csv, TensorBoard and the progress bar (or a line per interval off a terminal).
+
+    One row per log interval: the interval's mean episode reward, goals and length, mean loss
+    terms, mean gradient norm and the fraction of updates the clip shortened, the fraction of
+    positive loop-closure labels, and agent steps/s.
+    """
+
+    def __init__(self, out: Path, total_steps: int, start_step: int, wall_offset: float,
+                 show_bar: bool | None):
+        from torch.utils.tensorboard import SummaryWriter
+        from tqdm import tqdm
+
+        self.path = out / "progress.csv"
+        rows = []
+        if start_step > 0 and self.path.exists():  # Resume: drop rows after the checkpoint.
+            with open(self.path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if r.get("step") and int(float(r["step"])) <= start_step]
+        with open(self.path, "w", newline="") as f:
+            w = csv.DictWriter(f, PROGRESS_FIELDS)
+            w.writeheader()
+            w.writerows({k: r.get(k, "") for k in PROGRESS_FIELDS} for r in rows)
+        self.writer = SummaryWriter(log_dir=str(out), purge_step=start_step if start_step else None)
+        show_bar = sys.stderr.isatty() if show_bar is None else show_bar
+        self.bar = tqdm(total=total_steps, initial=start_step, unit="step", smoothing=0.1,
+                        dynamic_ncols=True, disable=not show_bar)
+        self.show_bar = show_bar
+        self.recent = deque(maxlen=20)
+        self.wall_offset = wall_offset
+        self.t0 = time.monotonic()
+        self.last_time, self.last_step, self.bar_step = self.t0, start_step, start_step
+        self._reset_interval()
+
+    def _reset_interval(self):
+        self.ep = {"reward": [], "goals": [], "length": []}
+        self.loss_sums = dict.fromkeys(LOSS_NAMES, 0.0)
+        self.norm_sum = self.clipped = self.loop_sum = 0.0
+        self.n_updates = 0
+
+    def wall_time(self) -> float:
+        return self.wall_offset + time.monotonic() - self.t0
+
+    def episode(self, stats: dict):
+        for k in self.ep:
+            self.ep[k].append(stats[k])
+        self.recent.append(stats["reward"])
+
+    def update(self, stats: dict):
+        for k in LOSS_NAMES:
+            self.loss_sums[k] += stats["losses"].get(k, 0.0)
+        self.norm_sum += stats["grad_norm"]
+        self.clipped += float(stats["clipped"])
+        self.loop_sum += stats["loop_positive"]
+        self.n_updates += 1
+
+    def tick(self, step: int):
+        if step > self.bar_step:
+            self.bar.update(step - self.bar_step)
+            self.bar_step = step
+        if self.recent:
+            self.bar.set_postfix_str(f"R(20 ep)={np.mean(self.recent):.1f}", refresh=False)
+
+    def write(self, msg: str):
+        self.bar.write(msg, file=sys.stderr)
+
+    def row(self, step: int, totals: dict) -> dict:
+        now = time.monotonic()
+        sps = (step - self.last_step) / max(now - self.last_time, 1e-9)
+        mean = lambda xs: float(np.mean(xs)) if xs else ""  # noqa: E731
+        n = self.n_updates
+        row = {"step": step, "wall_time": round(self.wall_time(), 3), "steps_per_s": round(sps, 2),
+               "updates": totals["updates"], "episodes": totals["episodes"],
+               "episode_reward": mean(self.ep["reward"]), "goals": mean(self.ep["goals"]),
+               "episode_length": mean(self.ep["length"]),
+               **{f"loss_{k}": (self.loss_sums[k] / n if n else "") for k in LOSS_NAMES},
+               "grad_norm": self.norm_sum / n if n else "", "grad_clipped": self.clipped / n if n else "",
+               "loop_positive": self.loop_sum / n if n else "", "worker_restarts": totals["restarts"]}
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, PROGRESS_FIELDS).writerow(row)
+        tb = self.writer
+        tb.add_scalar("charts/steps_per_s", sps, step)
+        if self.ep["reward"]:
+            tb.add_scalar("charts/episode_reward", row["episode_reward"], step)
+            tb.add_scalar("charts/goals", row["goals"], step)
+        if n:
+            for k in LOSS_NAMES:
+                tb.add_scalar(f"losses/{k}", row[f"loss_{k}"], step)
+            tb.add_scalar("losses/grad_norm", row["grad_norm"], step)
+        tb.flush()
+        if not self.show_bar:
+            r = f"{row['episode_reward']:.2f}" if self.ep["reward"] else "-"
+            loss = f"{row['loss_total']:.3f}" if n else "-"
+            entropy = f"{row['loss_entropy']:.2f}" if n else "-"
+            print(f"step {step} | {sps:.0f} steps/s | episode reward {r} | loss {loss} | "
+                  f"entropy {entropy}", flush=True)
+        self.last_time, self.last_step = now, step
+        self._reset_interval()
+        return row
+
+    def close(self):
+        self.bar.close()
+        self.writer.close()
