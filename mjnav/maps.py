@@ -19,6 +19,7 @@ PAPER_MAPS = (127, 169, 246, 336, 445, 589, 691, 828, 844, 956)
 PLANNING_MAPS = {"square": 2, "goal": 6, "wrench": 4}
 
 _MAP_DIR = resources.files("mjnav") / "assets" / "maps"
+MAX_ID_RANGE = 100_000  # parse_ids refuses larger ranges before building them.
 
 
 def map_sets() -> tuple[str, ...]:
@@ -97,5 +98,8 @@ def parse_ids(text: str) -> list[int]:
         if a < 0 or b < a:
             raise ValueError(f"bad map id range {part!r} in {text!r}; "
                              "a range is low-high with 0 <= low <= high")
+        if b - a >= MAX_ID_RANGE:
+            raise ValueError(f"map id range {part!r} holds {b - a + 1} ids; a range may hold at most "
+                             f"{MAX_ID_RANGE} (the map sets hold 10 to 1000 maps)")
         ids.update(dict.fromkeys(range(a, b + 1)))
     return list(ids)

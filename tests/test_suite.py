@@ -355,15 +355,42 @@ def test_unknown_domain_or_task(domain, task, message):
     ({"goal_cell": (0, 0)}, "goal_cell=\\(0, 0\\) is not an open cell"),
     ({"colour": "red"}, "unknown task_kwargs \\['colour'\\]"),
     ({"train_map_ids": [1, 2]}, "train_map_ids applies to the random-map stage only"),
+    ({"goal_cell": (1.7, 2.2)}, "goal_cell must be a \\(row, col\\) pair of ints, got \\(1.7, 2.2\\)"),
+    ({"spawn_cell": (1, 1)}, "spawn_cell=\\(1, 1\\) is the goal cell"),
+    ({"random_textures": "no"}, "random_textures must be True or False, got 'no'"),
+    ({"random": "abc"}, "random must be None, a seed .* got 'abc'"),
+    ({"random": -1}, "random must be None, a seed"),
+    ({"apple_prob": np.float32(1.5)}, "apple_prob must be a number in \\[0, 1\\]"),
 ])
 def test_bad_task_kwargs(kwargs, message):
     with pytest.raises(ValueError, match=message):
         suite.load("nav_maze", STAGES[0], kwargs)
 
 
+def test_numpy_scalars_are_accepted():
+    env = suite.load("nav_maze", STAGES[0], {"apple_prob": np.float32(0.5), "random": np.int64(3),
+                                             "random_textures": np.bool_(False),
+                                             "goal_cell": (np.int64(7), np.int64(7))})
+    env.reset()
+    assert env.task.goal_cell == (7, 7)
+    env.close()
+
+
+def test_a_closed_environment_says_so():
+    env = make()
+    env.reset()
+    env.close()
+    env.close()                                   # twice is fine
+    for call in (env.reset, lambda: env.step(0)):
+        with pytest.raises(RuntimeError, match="environment is closed"):
+            call()
+
+
 def test_bad_random_map_kwargs():
     with pytest.raises(ValueError, match="map id 0 is not in map set"):
         suite.load("nav_maze", STAGES[4], {"train_map_ids": [1, 0]})
+    with pytest.raises(ValueError, match="train_map_ids must be a list of map ids, got 5"):
+        suite.load("nav_maze", STAGES[4], {"train_map_ids": 5})
     with pytest.raises(ValueError, match="goal_cell applies only to stages where it is static"):
         suite.load("nav_maze", STAGES[2], {"goal_cell": (1, 1)})
 
@@ -394,3 +421,32 @@ def test_unusable_gl_backend_is_named(tmp_path):
     assert result.returncode != 0
     assert "MUJOCO_GL='directx' is not a rendering backend mjnav can use" in result.stderr
     assert mjnav.GL_BACKEND in ("egl", "osmesa", "glfw")
+
+
+def test_environments_sharing_one_gl_context_render_what_their_own_contexts_render():
+    """Three maps stepped in lockstep on one SharedContext give the frames of three envs with
+    their own contexts; the context is freed with the last environment."""
+    from mjnav.render import SharedContext
+
+    context = SharedContext()
+    maps_ = (127, 169, 246)
+    shared = [make(STAGES[3], map_id=m, random=i, gl_context=context) for i, m in enumerate(maps_)]
+    own = [make(STAGES[3], map_id=m, random=i) for i, m in enumerate(maps_)]
+    for a, b in zip(shared, own):
+        a.reset()
+        b.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        actions = rng.integers(4, size=len(maps_))
+        for a, b, action in zip(shared, own, actions):
+            x, y = a.step(np.int32(action)), b.step(np.int32(action))
+            np.testing.assert_array_equal(x.observation["rgb"], y.observation["rgb"])
+            np.testing.assert_array_equal(x.observation["depth"], y.observation["depth"])
+    assert shared[0].task.render_top_down(shared[0].physics, 64).shape == (64, 64, 3)
+    for env in shared[:-1] + own:
+        env.close()
+    assert context.gl is not None                 # still used by the last environment
+    shared[-1].close()
+    assert context.gl is None
+    with pytest.raises(ValueError, match="gl_context must be a mjnav.render.SharedContext"):
+        make(gl_context="egl")

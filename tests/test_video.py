@@ -154,6 +154,8 @@ def test_parse_ids():
     for bad in ("", "3-1", "a-4", "1,,2"):
         with pytest.raises(ValueError):
             cli.parse_ids(bad)
+    with pytest.raises(ValueError, match="'1-100000000' holds 100000000 ids; a range may hold at most 100000"):
+        cli.parse_ids("1-100000000")                   # refused before building 10^8 ids
 
 
 def _mjnav(*args, cwd):

@@ -8,7 +8,8 @@ Domain ``nav_maze`` has one task per stage of the paper::
 
 ``task_kwargs`` (all optional): ``map_set``, ``map_id``, ``train_map_ids``, ``random`` (seed),
 ``apple_prob``, ``random_textures``, ``image_size``, ``episode_steps``, ``goal_cell``,
-``spawn_cell``, ``action_set``; see :func:`mjnav.suite.nav_maze.build_environment`.
+``spawn_cell``, ``action_set``, ``gl_context`` (a :class:`mjnav.render.SharedContext` for
+environments stepped together); see :func:`mjnav.suite.nav_maze.build_environment`.
 """
 
 from __future__ import annotations

@@ -309,19 +309,41 @@ class NavMaze(base.Task):
 class Environment(control.Environment):
     """A dm_control environment that also frees its renderer on ``close()``."""
 
+    _closed = False
+
+    def reset(self):
+        """Starts an episode (see ``dm_env.Environment``); RuntimeError once closed."""
+        self._check_open()
+        return super().reset()
+
+    def step(self, action):
+        """Steps the episode (see ``dm_env.Environment``); RuntimeError once closed."""
+        self._check_open()
+        return super().step(action)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("this nav_maze environment is closed; build a new one with mjnav.suite.load")
+
     def close(self):
         """Frees the GL context and the physics."""
-        self.task._renderer.close()
-        super().close()
+        if not self._closed:
+            self._closed = True
+            self.task._renderer.close()
+            super().close()
 
 
 def _check_cell(name: str, cell, maze: Maze) -> Cell | None:
     if cell is None:
         return None
     try:
-        cell = (int(cell[0]), int(cell[1]))
-    except (TypeError, ValueError, IndexError):
-        raise ValueError(f"{name} must be a (row, col) pair, got {cell!r}") from None
+        ok = len(cell) == 2 and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+                                    for v in cell)
+    except TypeError:
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be a (row, col) pair of ints, got {cell!r}")
+    cell = (int(cell[0]), int(cell[1]))
     if cell not in maze.reachable_cells:
         raise ValueError(f"{name}={cell} is not an open cell reachable from the spawn of this map; "
                          f"open cells: {list(maze.reachable_cells)}")
@@ -348,8 +370,16 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
     stage = STAGES[stage_name]
     if action_set not in ACTION_SETS:
         raise ValueError(f"unknown action_set {action_set!r}; allowed: {', '.join(ACTION_SETS)}")
-    if isinstance(apple_prob, bool) or not isinstance(apple_prob, (int, float)) or not 0 <= apple_prob <= 1:
+    if isinstance(apple_prob, (bool, np.bool_)) or not isinstance(apple_prob, (int, float, np.integer, np.floating)) \
+            or not 0 <= apple_prob <= 1:
         raise ValueError(f"apple_prob must be a number in [0, 1], got {apple_prob!r}")
+    apple_prob = float(apple_prob)
+    if not isinstance(random_textures, (bool, np.bool_)):
+        raise ValueError(f"random_textures must be True or False, got {random_textures!r}")
+    random_textures = bool(random_textures)
+    if random is not None and not isinstance(random, np.random.RandomState) and (
+            isinstance(random, bool) or not isinstance(random, (int, np.integer)) or random < 0):
+        raise ValueError(f"random must be None, a seed (an int >= 0) or a numpy RandomState, got {random!r}")
     image_size = check_int("image_size", image_size, MIN_IMAGE_SIZE, MAX_IMAGE_SIZE)
     episode_steps = check_int("episode_steps", episode_steps, 1, 10**7)
     if stage.static_map:
@@ -365,6 +395,9 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
         if maze is not None:
             raise ValueError(f"maze applies to static-map stages only, not {stage_name!r}; "
                              "use map_set and train_map_ids")
+        if train_map_ids is not None and (isinstance(train_map_ids, (str, bytes))
+                                          or not hasattr(train_map_ids, "__iter__")):
+            raise ValueError(f"train_map_ids must be a list of map ids, got {train_map_ids!r}")
         map_ids = maps.check_ids(map_set, maps.ids(map_set) if train_map_ids is None else train_map_ids)
         if not map_ids:
             raise ValueError("train_map_ids is empty; give at least one map id")
@@ -378,6 +411,9 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
     spawn_cell = _check_cell("spawn_cell", spawn_cell, first)
     if goal_cell is not None and goal_cell == (spawn_cell or first.spawn_cells[0]):
         raise ValueError(f"goal_cell={goal_cell} is the spawn cell; pick another cell")
+    if spawn_cell is not None and spawn_cell == (goal_cell or first.goal_cells[0]):
+        raise ValueError(f"spawn_cell={spawn_cell} is the goal cell (the agent would collect the goal "
+                         "on every step); pick another cell")
     shapes = {maps.shape(map_set, i) for i in map_ids} | {first.shape}
     if len(shapes) > 1:
         raise ValueError(f"train maps must share one grid shape, got {sorted(shapes)}")
