@@ -69,7 +69,6 @@ from mjnav.processes import exit_with_parent
 AgentSpec = Union[str, Callable]  # A registry name, or a picklable factory (env, seed) -> Agent.
 
 CONFIG_FILE, EPISODES_FILE, SUMMARY_FILE = "config.json", "episodes.jsonl", "summary.csv"
-CONFIG_KEYS = ("agent", "task", "map_set", "map_ids", "episodes", "seed", "task_kwargs")
 # Task kwargs that evaluate() sets itself, per map and per episode.
 RESERVED_TASK_KWARGS = ("map_set", "map_id", "train_map_ids", "random")
 TRAJECTORY_DECIMALS = 3

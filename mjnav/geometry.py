@@ -6,9 +6,9 @@ frames.  We keep those proportions in metres (1 unit = 1 cm) so that 1200-step e
 time scale of the paper:
 
 * forward speed 2.2 m/s over a control step of 0.08 s is 0.176 m per step, so one 1 m corridor
-  cell takes about 5.7 steps (the brief asks for 4-8);
+  cell takes about 5.7 steps;
 * yaw rate 4.9 rad/s over 0.08 s is 22.5 degrees per step, so a 90 degree turn takes 4 steps
-  (the brief asks for 3-5).
+  (a corridor turn costs about as much as a cell of corridor).
 
 The agent is a sphere on planar slide-x / slide-y / hinge-z joints driven by velocity servos, so
 walls stop it through real MuJoCo contacts.

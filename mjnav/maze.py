@@ -35,7 +35,6 @@ VARIATION_CHARS = frozenset(string.ascii_letters + string.digits + ".")
 
 # Rules of the paper's generator (the map set's README).
 EXTRA_OPENING_PROB = 0.15  # After the DFS every interior cell is opened with this probability.
-APPLE_FRACTION = 0.25  # floor(0.25 * candidate cells + 0.5) apples per episode.
 
 
 class MazeError(ValueError):

@@ -142,8 +142,10 @@ class NavA3CConfig:
     loop_max_gap: int | None = None
 
     # Loop labels ignore what came before a respawn: the goal's teleport is no path the agent
-    # walked, and counting it made 70-94% of steps positive (a random walk on 9x9 maps with
-    # respawns); after a respawn the label only looks at places visited since.
+    # walked, and counting it labels nearly every step positive.  Measured on one 1200-step
+    # episode of map 127 (positive fraction counting the teleport -> forgetting it): the oracle,
+    # static goal, 17 respawns: 0.94 -> 0.00; the explorer, random goal and spawn, 27 respawns:
+    # 0.74 -> 0.04.  After a respawn the label only looks at places visited since.
     loop_reset_on_respawn: bool = True
 
     # --- inputs -------------------------------------------------------------------------------

@@ -98,12 +98,13 @@ class A3CConfig:
 
     # --- optimiser ------------------------------------------------------------------------------
     optimizer: str = "adam"         # Dhiman: Adam; "rmsprop" is Mnih's shared RMSProp.
-    # Dhiman used Adam at 1e-4 with 16 threads over up to 1e8 steps.  With 2 workers and a few
-    # million steps a larger step learns sooner and stays stable: Hogwild staleness is small with
-    # 2 workers, every loss term is a mean, and a batch of 80 samples averages out more noise than
-    # the paper's 20 (so each of the 4x fewer updates can move further).  3e-4 learned map 127
-    # with batches of 20 (benchmarks/results/learning/map127_static.md).
-    lr: float = 5e-4
+    # Dhiman used Adam at 1e-4 with 16 threads over up to 1e8 steps.  Adam moves the weights by
+    # about lr per update whatever the batch, so per agent step the weights move lr / batch_size:
+    # 3e-4 with batches of 20 learned map 127 (benchmarks/results/learning/map127_static.md:
+    # reward 24 at 50k steps, 88 at 150k), while 5e-4 with batches of 80 still had reward -24 at
+    # 68k steps.  1e-3 with batches of 80 moves as far per step as 3e-4 with 20 did, from a
+    # gradient that averages 4x more samples.
+    lr: float = 1e-3
     lr_schedule: str = "constant"   # Or "linear" to 0 at total_steps (Mnih et al. annealed).
     adam_betas: tuple[float, float] = (0.9, 0.999)  # torch defaults.
     eps: float = 1e-5               # Adam's/RMSprop's epsilon (cleanrl's Adam eps).

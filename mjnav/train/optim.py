@@ -46,6 +46,7 @@ class _SharedOptimizer:
 
     @property
     def lr(self) -> float:
+        """The current learning rate."""
         return self.hyper["lr"]
 
     def set_lr(self, lr: float) -> None:

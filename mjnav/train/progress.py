@@ -59,14 +59,17 @@ class RunLog:
         self.n_updates = 0
 
     def wall_time(self) -> float:
+        """Seconds of training so far, across resumes."""
         return self.wall_offset + time.monotonic() - self.t0
 
     def episode(self, stats: dict):
+        """Adds a finished episode (its reward, goals and length) to the interval."""
         for k in self.ep:
             self.ep[k].append(stats[k])
         self.recent.append(stats["reward"])
 
     def update(self, stats: dict):
+        """Adds a worker's update (loss terms, gradient norm, clip, loop labels) to the interval."""
         for k in LOSS_NAMES:
             self.loss_sums[k] += stats["losses"].get(k, 0.0)
         self.norm_sum += stats["grad_norm"]
@@ -75,6 +78,7 @@ class RunLog:
         self.n_updates += 1
 
     def tick(self, step: int):
+        """Moves the progress bar to ``step``."""
         if step > self.bar_step:
             self.bar.update(step - self.bar_step)
             self.bar_step = step
@@ -82,9 +86,11 @@ class RunLog:
             self.bar.set_postfix_str(f"R(20 ep)={np.mean(self.recent):.1f}", refresh=False)
 
     def write(self, msg: str):
+        """Prints a message to stderr without breaking the progress bar."""
         self.bar.write(msg, file=sys.stderr)
 
     def row(self, step: int, totals: dict) -> dict:
+        """Writes the interval's row at ``step`` (progress.csv, TensorBoard, a log line); returns it."""
         now = time.monotonic()
         sps = (step - self.last_step) / max(now - self.last_time, 1e-9)
         mean = lambda xs: float(np.mean(xs)) if xs else ""  # noqa: E731
@@ -119,5 +125,6 @@ class RunLog:
         return row
 
     def close(self):
+        """Closes the progress bar and the TensorBoard writer."""
         self.bar.close()
         self.writer.close()
