@@ -50,13 +50,16 @@ def test_config_json_round_trip_and_validation():
 # --- network ----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("flags", [dict(), dict(depth1=False, depth2=False, loop_closure=False),
-                                   dict(depth2=False, num_actions=8, depth1_input="encoder", aux_hidden=0)])
+                                   dict(depth2=False, num_actions=8, depth1_input="encoder", aux_hidden=0),
+                                   dict(encoder_layer_norm=False, velocity_input=True)])
 def test_head_shapes(flags):
     cfg = NavA3CConfig(**flags)
     model = NavA3C(cfg)
     T, B, A = 3, 2, cfg.num_actions
-    out = model(*_inputs(T, B, A), model.initial_state(B))
+    velocity = torch.zeros(T, B, 3) if cfg.velocity_input else None
+    out = model(*_inputs(T, B, A), model.initial_state(B), velocity=velocity)
     assert out.logits.shape == (T, B, A)
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in model.encoder) == cfg.encoder_layer_norm
     assert out.value.shape == (T, B)
     for on, logits in ((cfg.depth1, out.depth1_logits), (cfg.depth2, out.depth2_logits)):
         assert (logits.shape == (T, B, 64, 8)) if on else (logits is None)
@@ -65,7 +68,8 @@ def test_head_shapes(flags):
     assert (model.depth1_head is None) == (not cfg.depth1)
     assert (model.loop_head is None) == (not cfg.loop_closure)
 
-    step = model.step(*(x[0] for x in _inputs(1, B, A)), model.initial_state(B))
+    step = model.step(*(x[0] for x in _inputs(1, B, A)), model.initial_state(B),
+                      velocity=None if velocity is None else velocity[0])
     assert step.logits.shape == (B, A) and step.value.shape == (B,)
     assert (step.depth1_logits.shape == (B, 64, 8)) if cfg.depth1 else step.depth1_logits is None
 

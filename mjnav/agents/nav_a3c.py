@@ -17,7 +17,8 @@ One file, readable top to bottom:
 Network (``e`` is the encoder output, ``r`` the previous reward x ``reward_input_scale``, ``a``
 the previous action, ``v`` the optional egocentric velocity)::
 
-    rgb (84x84x3 uint8) -> /255 -> conv 16 8x8 s4 -> ReLU -> conv 32 4x4 s2 -> ReLU -> fc 256 -> ReLU = e
+    rgb (84x84x3 uint8) -> /255 -> conv 16 8x8 s4 -> ReLU -> conv 32 4x4 s2 -> ReLU -> fc 256
+        -> [LayerNorm] -> ReLU = e
     LSTM1 (256) <- [e, r]                     -> D1 depth head (from LSTM1's output by default)
     LSTM2 (64)  <- [e, LSTM1, one_hot(a), v]  -> policy logits, value, D2 depth head, L loop head
 
@@ -96,6 +97,12 @@ class NavA3CConfig:
     # re-verified against the text); it also keeps the auxiliary heads from sharing the policy
     # head's final linear map.
     aux_hidden: int = 128
+    # LayerNorm (Ba et al. 2016) on the encoder's fc output, before its ReLU: not in Mirowski's or
+    # Dhiman's network.  Without it the features grew until LSTM1 saturated: on map 127 with Adam
+    # the encoder output's mean rose from 0.27 to 2.1-12.5 within 44-77k steps and 69-98% of
+    # LSTM1's gate pre-activations passed |3|, so gradients into the encoder fell to ~1e-8 and
+    # the policy stopped learning (three runs, lr 3e-4 to 1e-3, batches of 80-160).
+    encoder_layer_norm: bool = True
 
     # --- depth targets ------------------------------------------------------------------------
     # Mirowski: predict a 4x16 low-resolution depth map, cropped to the image's central band,
@@ -185,7 +192,8 @@ class NavA3CConfig:
             raise ValueError("loop_max_gap must be None or >= loop_min_gap")
         if not isinstance(self.reward_input_scale, (int, float)) or not math.isfinite(self.reward_input_scale):
             raise ValueError(f"reward_input_scale must be a finite number, got {self.reward_input_scale!r}")
-        for name in ("depth1", "depth2", "loop_closure", "loop_reset_on_respawn", "velocity_input"):
+        for name in ("depth1", "depth2", "loop_closure", "loop_reset_on_respawn", "velocity_input",
+                     "encoder_layer_norm"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
@@ -263,7 +271,8 @@ class NavA3C(nn.Module):
             layer_init(nn.Conv2d(cfg.conv1_channels, cfg.conv2_channels, cfg.conv2_kernel,
                                  cfg.conv2_stride)), nn.ReLU(),
             nn.Flatten(),
-            layer_init(nn.Linear(cfg.conv2_channels * size * size, cfg.fc_size)), nn.ReLU(),
+            layer_init(nn.Linear(cfg.conv2_channels * size * size, cfg.fc_size)),
+            *([nn.LayerNorm(cfg.fc_size)] if cfg.encoder_layer_norm else []), nn.ReLU(),
         )
         self.lstm1 = nn.LSTM(cfg.fc_size + 1, cfg.lstm1_size)
         self.lstm2 = nn.LSTM(cfg.fc_size + cfg.lstm1_size + cfg.num_actions + cfg.velocity_size,

@@ -101,9 +101,9 @@ class A3CConfig:
     # Dhiman used Adam at 1e-4 with 16 threads over up to 1e8 steps.  Adam moves the weights by
     # about lr per update whatever the batch, so per agent step the weights move lr / batch_size:
     # 3e-4 with batches of 20 learned map 127 (benchmarks/results/learning/map127_static.md:
-    # reward 24 at 50k steps, 88 at 150k), while 5e-4 with batches of 80 still had reward -24 at
-    # 68k steps.  1e-3 with batches of 80 moves as far per step as 3e-4 with 20 did, from a
-    # gradient that averages 4x more samples.
+    # reward 24 at 50k steps, 88 at 150k); 1e-3 with batches of 80 moves as far per step, from a
+    # gradient that averages 4x more samples.  (At 1e-3 without the encoder's LayerNorm, LSTM1
+    # saturated within 44k steps: see NavA3CConfig.encoder_layer_norm.)
     lr: float = 1e-3
     lr_schedule: str = "constant"   # Or "linear" to 0 at total_steps (Mnih et al. annealed).
     adam_betas: tuple[float, float] = (0.9, 0.999)  # torch defaults.
@@ -262,7 +262,7 @@ NAMED_CONFIGS: dict[str, dict] = {
     "paper": {
         "lr": 1e-4, "rollout": 20, "gae_lambda": 1.0, "reward_scale": 1.0, "entropy_coef": 1e-3,
         "depth1_coef": 33.0, "depth2_coef": 33.0, "loop_coef": 1.0, "envs_per_worker": 1,
-        "net": {"reward_input_scale": 1.0, "velocity_input": False},
+        "net": {"reward_input_scale": 1.0, "velocity_input": False, "encoder_layer_norm": False},
     },
 }
 
