@@ -74,12 +74,12 @@ def part_env(processes: int, seconds: float, image_size: int) -> dict:
             "peak_mb": max(mb for _, _, mb in results)}
 
 
-def part_train(workers: int, envs: int, seconds: float, image_size: int) -> dict:
+def part_train(workers: int, envs: int, rollout: int, seconds: float, image_size: int) -> dict:
     """A3C agent steps/s with ``workers`` workers of ``envs`` environments, and their peak RSS."""
     from mjnav.train import A3CConfig, train
 
     config = A3CConfig(task=STAGE, map_id=MAP_ID, image_size=image_size, workers=workers,
-                       envs_per_worker=envs, total_steps=10**9, log_interval_s=5.0,
+                       envs_per_worker=envs, rollout=rollout, total_steps=10**9, log_interval_s=5.0,
                        checkpoint_interval_s=10**6, eval_episodes=0)
     with tempfile.TemporaryDirectory() as tmp:
         summary = train(config, os.path.join(tmp, "run"), show_progress=False, time_limit_s=seconds)
@@ -101,6 +101,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 4, 8, 16],
                         help="environments per worker, one row each")
+    parser.add_argument("--rollout", type=int, default=None,
+                        help="steps per environment per update (default: A3CConfig's)")
     parser.add_argument("--image-size", type=int, default=IMAGE_SIZE)
     parser.add_argument("--part", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -109,16 +111,21 @@ def main() -> None:
         if name == "env":
             result = part_env(int(numbers[0]), float(numbers[1]), int(numbers[2]))
         else:
-            result = part_train(int(numbers[0]), int(numbers[1]), float(numbers[2]), int(numbers[3]))
+            result = part_train(int(numbers[0]), int(numbers[1]), int(numbers[2]), float(numbers[3]),
+                                int(numbers[4]))
         print(json.dumps(result))
         return
 
+    from mjnav.train import A3CConfig
+
     n = args.workers
+    rollout = args.rollout or A3CConfig().rollout
     load0 = os.getloadavg()
     print(f"A3C training speed at {args.image_size}x{args.image_size}, 09x09 map {MAP_ID}, {STAGE}; "
-          f"{os.cpu_count()} CPUs; load average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
+          f"{os.cpu_count()} CPUs; rollout {rollout}; load average before: "
+          f"{load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     env_before = run_part(__file__, "env", n, args.env_seconds, args.image_size)
-    rows = [(k, run_part(__file__, "train", n, k, args.seconds, args.image_size)) for k in args.envs]
+    rows = [(k, run_part(__file__, "train", n, k, rollout, args.seconds, args.image_size)) for k in args.envs]
     env_after = run_part(__file__, "env", n, args.env_seconds, args.image_size)
     env_sps = (env_before["steps_per_s"] + env_after["steps_per_s"]) / 2
     print(f"\nenv-only, {n} processes: {env_before['steps_per_s']:.0f} steps/s before the training rows, "

@@ -60,15 +60,19 @@ class A3CConfig:
     total_steps: int = 2_000_000    # Agent steps summed over workers and their environments.
     workers: int = 2                # Worker processes: one per core of the 2-core machine class.
     # Environments each worker steps in lockstep, with one batched forward per step.  Measured by
-    # benchmarks/train_speed.py (2 workers, map 127): 200 agent steps/s at K=1, 300 at 4, 306 at
-    # 8, 311 at 16 beside 513 env-only.  Past 4 the speed is flat while each update takes K x T
-    # samples, so fewer updates per step: 4 keeps twice the updates of 8 at the same speed.
-    envs_per_worker: int = 4
+    # benchmarks/train_speed.py (2 workers, map 127, agent steps/s beside env-only in the same
+    # run): K=1 155 (0.31 of env-only), K=4 295 (0.60), K=8 356 (0.72); one acting forward costs
+    # about the same at batch 1 and 8 (its weights, ~6 MB, dominate), so the larger batch is
+    # nearly free.  Run-to-run noise on this machine class is +-15% (env-only 430-640 steps/s).
+    envs_per_worker: int = 8
     seed: int = 0                   # Model init, and with the worker index every worker's streams.
 
     # --- returns --------------------------------------------------------------------------------
-    rollout: int = 20               # Steps per environment per update (Mnih et al.: 5 on Atari;
-                                    # 20 is the usual choice for DMLab navigation).
+    # Steps per environment per update (Mnih et al.: 5 on Atari, 20 for DMLab navigation).  10
+    # with 8 environments makes batches of 80 samples, the size that lr below is set for; the
+    # GAE horizon 1 / (1 - gamma * lambda) is ~17 steps and the value bootstrap carries credit
+    # beyond the rollout.
+    rollout: int = 10
     gamma: float = 0.99             # Mnih et al.
     # GAE(lambda) (Schulman et al. 2016) instead of plain n-step returns (lambda = 1): goal paths
     # are 69-130 steps on the paper's maps, which plain 20-step returns cross only in 4-6
