@@ -1,7 +1,7 @@
 """The paper's whole study as one grid of trials: presets, grid expansion, execution, results.
 
-    from mjnav import experiments
-    report = experiments.run_suite("smoke", "results/smoke")        # or a path to a TOML file
+    from mjnav import backends, experiments
+    report = experiments.run_suite("smoke", "results/smoke", backends.LocalBackend())  # or a TOML path
     print(experiments.format_report(report.rows))
 
 or ``mjnav suite --preset smoke --out results/smoke [--backend ray]``.
@@ -983,23 +983,20 @@ def _write_outputs(root: Path, trials: Sequence[Trial], results: dict[str, dict]
     return rows
 
 
-def run_suite(preset, root, backend=None, log: Callable[[str], None] | None = None) -> SuiteReport:
+def run_suite(preset, root, backend, log: Callable[[str], None] | None = None) -> SuiteReport:
     """Runs every trial of ``preset`` (a :class:`Preset`, a shipped name or a TOML path) that has
     not finished in ``root``; returns the :class:`SuiteReport`.
 
-    ``backend``: a :mod:`mjnav.backends` backend (default: :class:`~mjnav.backends.LocalBackend`
-    with its default parallelism).  ``log``: where the progress lines go besides ``suite.log``
+    ``backend``: a :mod:`mjnav.backends` backend, e.g. ``LocalBackend()`` (the backends sit above
+    this module and call :func:`run_trial`).  ``log``: where the progress lines go besides ``suite.log``
     (default: stdout).  A failed trial is run again, up to ``max_retries`` times in this call.
     Ctrl-C stops the running trials (they keep their checkpoints and episodes) and re-raises.
     """
-    from mjnav import backends
-
     preset = preset if isinstance(preset, Preset) else load_preset(preset)
     root = Path(root).resolve()
     trials = expand(preset)
     check_trials(trials)
     claim_root(root, preset)
-    backend = backend or backends.LocalBackend()
     log_file = open(root / LOG_FILE, "a", buffering=1)
     say = log or (lambda line: print(line, flush=True))
 
