@@ -82,16 +82,26 @@ def usable_workers(requested: int) -> tuple[int, str | None]:
     """
     cores = os.cpu_count() or 1
     limit = MAX_WORKERS_PER_CORE * cores
-    try:
-        available_mb = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
+    available_mb = _available_memory_mb()
+    if available_mb is not None:
         limit = min(limit, max(1, int(available_mb // WORKER_MEMORY_MB)))
-    except (ValueError, OSError, AttributeError):
-        pass
     if requested <= limit:
         return requested, None
     return limit, (f"a3c: {requested} workers asked for, but this machine has {cores} cores and "
                    f"room for {limit} workers of ~{WORKER_MEMORY_MB} MB; using {limit} "
                    f"(raise envs_per_worker to step more environments per worker)")
+
+
+def _available_memory_mb() -> float | None:
+    """MemAvailable of /proc/meminfo (free memory plus reclaimable cache) in MB, or None."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
 
 
 def final_evaluation(config: A3CConfig, checkpoint: Path, out: Path) -> dict:
