@@ -457,8 +457,8 @@ def test_crash_restart_checkpoint_and_resume(tmp_path, monkeypatch, capfd):
 
     with pytest.raises(ValueError, match=r"already holds a run"):
         train(config, run, show_progress=False)
-    with pytest.raises(ValueError, match=r"config differs.*lr: saved 0.0003, now 0.001"):
-        train(dataclasses.replace(config, lr=1e-3), run, resume=True)
+    with pytest.raises(ValueError, match=r"config differs.*lr: saved 0.001, now 0.002"):
+        train(dataclasses.replace(config, lr=2e-3), run, resume=True)
     with pytest.raises(ValueError, match=r"already at step"):
         train(config, run, resume=True)
 
