@@ -542,6 +542,17 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _survivors(pids: list[int], seconds: float) -> list[int]:
+    """The processes of ``pids`` still alive after waiting up to ``seconds``; they are then killed."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.2)
+    left = [p for p in pids if _alive(p)]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    return left
+
+
 def test_workers_exit_within_seconds_after_kill_9_of_the_trainer(tmp_path):
     """kill -9 of `mjnav train` leaves no worker behind (they would hold ~460 MB each)."""
     proc, _ = _start_cli_training(tmp_path, "--workers", "2")
@@ -551,12 +562,7 @@ def test_workers_exit_within_seconds_after_kill_9_of_the_trainer(tmp_path):
     assert len(workers) >= 2, workers
     proc.kill()
     proc.communicate()
-    deadline = time.monotonic() + 15
-    while time.monotonic() < deadline and any(_alive(p) for p in workers):
-        time.sleep(0.2)
-    left = [p for p in workers if _alive(p)]
-    for p in left:
-        os.kill(p, signal.SIGKILL)
+    left = _survivors(workers, seconds=15)
     assert not left, f"workers {left} outlived their killed parent by 15 s"
 
 
@@ -575,12 +581,7 @@ def test_workers_exit_when_the_trainer_dies_while_they_start(tmp_path):
     proc.kill()
     proc.communicate()
     assert len(workers) == 2
-    deadline = time.monotonic() + 60                               # they finish importing first
-    while time.monotonic() < deadline and any(_alive(p) for p in workers):
-        time.sleep(0.2)
-    left = [p for p in workers if _alive(p)]
-    for p in left:
-        os.kill(p, signal.SIGKILL)
+    left = _survivors(workers, seconds=60)                         # they finish importing first
     assert not left, f"workers {left} outlived their parent, killed while they started"
 
 

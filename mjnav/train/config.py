@@ -61,7 +61,8 @@ class A3CConfig:
     workers: int = 2                # Worker processes: one per core of the 2-core machine class.
     # Environments each worker steps in lockstep, with one batched forward per step.  Measured by
     # benchmarks/train_speed.py (2 workers, map 127, agent steps/s beside env-only in the same
-    # run): K=1 155 (0.31 of env-only), K=4 295 (0.60), K=8 356 (0.72); one acting forward costs
+    # run; benchmarks/results/train_speed.md): K=1 0.28-0.39 of env-only, K=4 0.51-0.60, K=8
+    # 0.57-0.72 over three runs; one acting forward costs
     # about the same at batch 1 and 8 (its weights, ~6 MB, dominate), so the larger batch is
     # nearly free.  Run-to-run noise on this machine class is +-15% (env-only 430-640 steps/s).
     envs_per_worker: int = 8

@@ -24,7 +24,7 @@ class Rollout:
 
     Per observation, shape (T + 1, K, ...): ``rgb``, ``depth`` (metres; the learner turns a
     whole rollout into depth classes in one call), ``prev_action``, ``prev_reward``,
-    ``velocity`` (network features), ``first`` (the step starts an episode: the learner's
+    ``velocity`` (network features; zeros unless the model takes them), ``first`` (the step starts an episode: the learner's
     done_mask) and ``loop`` (loop-closure labels).  Per step, (T, K): ``actions``, ``rewards``
     (raw), ``ended`` (the episode ended at this step), ``final_values`` (where ended: the env's
     discount x V(final observation), the time-limit bootstrap; 0 for a true terminal).
@@ -93,9 +93,9 @@ class BatchedActor:
             ro.depth[t, k] = obs["depth"]
             ro.prev_action[t, k] = obs["prev_action"]
             ro.prev_reward[t, k] = obs["prev_reward"]
-            ro.velocity[t, k] = obs["velocity"]
             ro.first[t, k] = ts.first()
-        ro.velocity[t] = velocity_features(ro.velocity[t])
+        if self.cfg.velocity_input:  # Only models with the input read it.
+            ro.velocity[t] = velocity_features([ts.observation["velocity"] for ts in self.timesteps])
         ro.loop[t] = self._loop_label
 
     def _velocity(self, ro: Rollout, t: int, rows=slice(None)):
