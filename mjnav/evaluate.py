@@ -8,15 +8,22 @@ What happens, in order:
 
 1. Every argument is checked in this process, before any worker starts (unknown agent, map id
    outside the set, ``episodes < 1``, ...): a ValueError names the problem.
-2. ``out_dir`` is created.  If it already holds a ``config.json``, it must equal this run's
-   configuration (agent, task, map_set, map_ids, episodes, seed, task_kwargs), otherwise a
-   ValueError names the differing keys; if it does, the run *resumes*: episodes already in
-   ``episodes.jsonl`` are skipped (a truncated last line, left by a killed run, is dropped).
+2. ``out_dir`` is created and locked (:class:`mjnav.files.DirectoryLock`): a second process
+   evaluating into it is refused with the holder's pid.  If it already holds a ``config.json``
+   with episodes, it must equal this run's configuration (agent, task, map_set, map_ids,
+   episodes, seed, task_kwargs, and a checkpoint agent's SHA-256), otherwise a ValueError names
+   the differing keys; if it does, the run *resumes*: episodes already in ``episodes.jsonl`` are
+   skipped (a truncated last line, left by a killed run, is dropped).  A checkpoint agent is
+   copied to ``agent_checkpoint.pt`` first and every episode runs from that copy, so a
+   checkpoint overwritten meanwhile (a live run's) cannot mix two models.
 3. The remaining episodes run map by map, in ``workers`` processes started with the "spawn"
    context (never fork: the parent may own a GL context).  Each worker builds one environment per
-   map and reuses it across that map's episodes.  ``workers=1`` runs in this process.
+   map and reuses it across that map's episodes.  ``workers=1`` runs in this process.  A worker
+   that dies (an OOM kill) is replaced with a new pool that reruns its episodes, up to
+   :data:`POOL_RESTARTS` times.
 4. Each finished episode is appended to ``episodes.jsonl`` (one JSON object per line, flushed at
-   once) by this process only; ``config.json`` is written atomically before the first one.
+   once) by this process only; ``config.json`` is written atomically before the first episode
+   runs.
 5. At the end ``summary.csv`` (one row per agent, task and map) is written atomically from all
    the episodes, and its rows are returned.
 
@@ -49,6 +56,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import inspect
 import io
 import json
@@ -56,19 +64,25 @@ import math
 import multiprocessing
 import pickle
 import signal
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable, Iterable, Sequence, Union
 
 import numpy as np
 
 from mjnav import maps, metrics
-from mjnav.files import atomic_write_text
+from mjnav.files import DirectoryLock, atomic_write, atomic_write_text, file_sha256
 from mjnav.processes import exit_with_parent
 
 AgentSpec = Union[str, Callable]  # A registry name, or a picklable factory (env, seed) -> Agent.
 
 CONFIG_FILE, EPISODES_FILE, SUMMARY_FILE = "config.json", "episodes.jsonl", "summary.csv"
+# The copy of a checkpoint agent that the episodes are run with, so that a checkpoint overwritten
+# while it is evaluated (a live run's checkpoint.pt) cannot mix two models in one evaluation.
+SNAPSHOT_FILE = "agent_checkpoint.pt"
+POOL_RESTARTS = 3  # New process pools after a worker died, before the evaluation gives up.
 # Task kwargs that evaluate() sets itself, per map and per episode.
 RESERVED_TASK_KWARGS = ("map_set", "map_id", "train_map_ids", "random")
 TRAJECTORY_DECIMALS = 3
@@ -172,10 +186,15 @@ def run_episode(env, factory: Callable, seed: int) -> dict:
 
 
 class _Job:
-    """What a worker needs to build environments and run episodes; picklable."""
+    """What a worker needs to build environments and run episodes; picklable.
 
-    def __init__(self, agent: AgentSpec, task: str, map_set: str, task_kwargs: dict, seed: int):
-        self.agent, self.task, self.map_set = agent, task, map_set
+    ``agent`` is what the worker builds agents from (for a checkpoint, the run's snapshot copy);
+    ``label`` is the name recorded in every record.
+    """
+
+    def __init__(self, agent: AgentSpec, label: str, task: str, map_set: str, task_kwargs: dict,
+                 seed: int):
+        self.agent, self.label, self.task, self.map_set = agent, label, task, map_set
         self.task_kwargs, self.seed = task_kwargs, seed
         self._env, self._env_map = None, None
 
@@ -207,7 +226,7 @@ class _Job:
         """The ``episodes.jsonl`` record of one episode."""
         seed = episode_seed(self.seed, map_id, episode)
         measured = run_episode(self.env_for(map_id), _agent_factory(self.agent), seed)
-        return {"agent": agent_label(self.agent), "task": self.task, "map_set": self.map_set,
+        return {"agent": self.label, "task": self.task, "map_set": self.map_set,
                 "map_id": int(map_id), "episode": int(episode), **measured}
 
     def close(self) -> None:
@@ -231,7 +250,13 @@ def _worker_run(map_id: int, episode: int) -> dict:
 
 
 def _run_pending(job: _Job, pending: list[tuple[int, int]], workers: int) -> Iterable[dict]:
-    """Yields the records of ``pending`` (map_id, episode) pairs as they finish."""
+    """Yields the records of ``pending`` (map_id, episode) pairs as they finish.
+
+    A worker process that dies (an OOM kill, a segfault in a driver) breaks the whole pool; the
+    episodes it had not returned are then rerun in a new pool, up to :data:`POOL_RESTARTS` times.
+    Every episode is a function of its seed, so a rerun gives the record an uninterrupted run
+    would have given.
+    """
     if workers == 1:
         try:
             for map_id, episode in pending:
@@ -239,14 +264,38 @@ def _run_pending(job: _Job, pending: list[tuple[int, int]], workers: int) -> Ite
         finally:
             job.close()
         return
+    remaining = list(pending)
+    for attempt in range(POOL_RESTARTS + 1):
+        lost = yield from _run_pool(job, remaining, workers)
+        if not lost:
+            return
+        remaining = lost
+        if attempt < POOL_RESTARTS:
+            print(f"evaluate: a worker process died; rerunning {len(lost)} episode(s) in a new "
+                  f"pool (restart {attempt + 1} of {POOL_RESTARTS})", file=sys.stderr, flush=True)
+    raise RuntimeError(
+        f"evaluation workers died {POOL_RESTARTS + 1} times; {len(remaining)} episode(s) not run "
+        f"(map, episode): {remaining[:5]}{' ...' if len(remaining) > 5 else ''}; the finished "
+        "ones are kept, rerun the same command to resume")
+
+
+def _run_pool(job: _Job, pending: list[tuple[int, int]], workers: int):
+    """Runs ``pending`` in one process pool, yielding records; returns the pairs lost to a dead worker."""
     executor = ProcessPoolExecutor(min(workers, len(pending)), initializer=_init_worker,
                                    initargs=(job,), mp_context=multiprocessing.get_context("spawn"))
     ok = False
     try:
-        futures = [executor.submit(_worker_run, m, e) for m, e in pending]  # Map-major order.
+        futures = {executor.submit(_worker_run, m, e): (m, e) for m, e in pending}  # Map-major.
+        lost = []
         for future in as_completed(futures):
-            yield future.result()
+            try:
+                record = future.result()
+            except BrokenProcessPool:
+                lost.append(futures[future])
+                continue
+            yield record
         ok = True
+        return sorted(lost)
     finally:
         if not ok:  # An error, Ctrl-C or an abandoned generator: stop the workers now.
             for process in list((getattr(executor, "_processes", None) or {}).values()):
@@ -429,49 +478,100 @@ def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], 
                                   task_kwargs)
     config = {"agent": agent_label(agent), "task": task, "map_set": map_set, "map_ids": map_ids,
               "episodes": int(episodes), "seed": int(seed), "task_kwargs": task_kwargs}
+    checkpoint = _checkpoint_of(agent)
+    if checkpoint is not None:
+        config["agent_sha256"] = file_sha256(checkpoint)
     out = Path(out_dir)
-    config_path, records_path = out / CONFIG_FILE, out / EPISODES_FILE
+    with DirectoryLock(out, f"evaluate {config['agent']}"):
+        _check_resumable(out, config)
+        records = [r for r in read_records(out / EPISODES_FILE, repair=True)
+                   if r.get("map_id") in map_ids and 0 <= r.get("episode", -1) < episodes]
+        done = {(r["map_id"], r["episode"]) for r in records}
+        pending = [(m, e) for m in map_ids for e in range(episodes) if (m, e) not in done]
+        if pending:
+            atomic_write_text(out / CONFIG_FILE, json.dumps(config, indent=2) + "\n")
+            built_from = agent
+            if checkpoint is not None:
+                built_from = _snapshot(checkpoint, out / SNAPSHOT_FILE, config["agent_sha256"])
+            job = _Job(built_from, config["agent"], task, map_set, task_kwargs, int(seed))
+            records += _run_and_append(job, pending, workers, out / EPISODES_FILE,
+                                       total=len(map_ids) * episodes, progress=progress)
+        rows = summarize_records(records)
+        _write_summary(out / SUMMARY_FILE, rows)
+    return rows
+
+
+def _checkpoint_of(agent: AgentSpec) -> str | None:
+    """The checkpoint file that ``agent`` names, or None for a registry agent or a factory."""
+    from mjnav.agents.nav_a3c_agent import is_checkpoint_path, resolve_checkpoint_path
+
+    if isinstance(agent, str) and is_checkpoint_path(agent):
+        path = resolve_checkpoint_path(agent)
+        if not Path(path).is_file():
+            raise ValueError(f"checkpoint {path} does not exist")
+        return path
+    return None
+
+
+def _check_resumable(out: Path, config: dict) -> None:
+    """Raises ValueError unless ``out`` is empty or holds an evaluation of exactly ``config``."""
+    config_path = out / CONFIG_FILE
     if config_path.exists():
         try:
-            existing = json.loads(config_path.read_text())
-        except json.JSONDecodeError:
+            existing = json.loads(config_path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError):
             raise ValueError(f"{config_path} is not valid JSON; remove it or use another out_dir") from None
         differ = [k for k in sorted(set(existing) | set(config)) if existing.get(k) != config.get(k)]
+        if differ and not read_records(out / EPISODES_FILE):
+            return  # A run that stopped before its first episode: nothing to mix with.
+        if "agent_sha256" in differ:
+            raise ValueError(
+                f"{out} holds an evaluation of {config['agent']} as it was before it changed "
+                f"(sha256 {str(existing.get('agent_sha256'))[:12]} then, "
+                f"{config['agent_sha256'][:12]} now); evaluate the new checkpoint in another out_dir")
         if differ:
             details = "; ".join(f"{k}: {existing.get(k)!r} there, {config.get(k)!r} now"
                                 for k in differ)
             raise ValueError(f"{out} holds an evaluation with another configuration ({details}); "
                              "use another out_dir, or the same arguments to resume")
-    elif read_records(records_path):
-        raise ValueError(f"{records_path} holds episodes but {config_path} is missing; "
+    elif read_records(out / EPISODES_FILE):
+        raise ValueError(f"{out / EPISODES_FILE} holds episodes but {config_path} is missing; "
                          "use another out_dir")
-    out.mkdir(parents=True, exist_ok=True)
 
-    records = [r for r in read_records(records_path, repair=True)
-               if r.get("map_id") in map_ids and 0 <= r.get("episode", -1) < episodes]
-    done = {(r["map_id"], r["episode"]) for r in records}
-    pending = [(m, e) for m in map_ids for e in range(episodes) if (m, e) not in done]
-    job = _Job(agent, task, map_set, task_kwargs, int(seed))
 
+def _snapshot(checkpoint: str, target: Path, sha256: str) -> str:
+    """Copies ``checkpoint`` to ``target`` (unless it holds that content already); returns its path.
+
+    Raises ValueError when the checkpoint changed between hashing and copying.
+    """
+    if not (target.is_file() and file_sha256(target) == sha256):
+        data = Path(checkpoint).read_bytes()
+        if hashlib.sha256(data).hexdigest() != sha256:
+            raise ValueError(f"checkpoint {checkpoint} changed while the evaluation started; "
+                             "run it again")
+        atomic_write(target, lambda f: f.write(data))
+    return str(target)
+
+
+def _run_and_append(job: _Job, pending: list, workers: int, records_path: Path, total: int,
+                    progress: bool) -> list[dict]:
+    """Runs ``pending`` episodes, appending each record to ``records_path`` as it finishes."""
     from tqdm import tqdm
 
-    bar = tqdm(total=len(map_ids) * episodes, initial=len(done), unit="episode",
-               desc=f"eval {config['agent']}", disable=not progress, dynamic_ncols=True)
+    new = []
+    bar = tqdm(total=total, initial=total - len(pending), unit="episode", desc=f"eval {job.label}",
+               disable=not progress, dynamic_ncols=True)
     try:
-        if pending:
-            with open(records_path, "a", encoding="utf-8") as f, \
-                    contextlib.closing(_run_pending(job, pending, workers)) as results:
-                for record in results:
-                    if not config_path.exists():
-                        atomic_write_text(config_path, json.dumps(config, indent=2) + "\n")
-                    f.write(json.dumps(record) + "\n")
-                    f.flush()  # A killed run keeps every finished episode.
-                    records.append(record)
-                    bar.set_postfix(map=record["map_id"], reward=f"{record['reward']:.1f}",
-                                    refresh=False)
-                    bar.update(1)
+        with open(records_path, "a", encoding="utf-8") as f, \
+                contextlib.closing(_run_pending(job, pending, workers)) as results:
+            for record in results:
+                f.write(json.dumps(record) + "\n")
+                f.flush()  # A killed run keeps every finished episode.
+                new.append(record)
+                bar.set_postfix(map=record["map_id"], reward=f"{record['reward']:.1f}",
+                                refresh=False)
+                bar.update(1)
     finally:
         bar.close()
-    rows = summarize_records(records)
-    _write_summary(out / SUMMARY_FILE, rows)
-    return rows
+    return new
+

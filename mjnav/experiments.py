@@ -76,9 +76,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable, Sequence
 
-from mjnav.files import atomic_write_text
+from mjnav.files import DirectoryLock, atomic_write_text
 from mjnav import evaluate as evaluation
 from mjnav import maps
+from mjnav.processes import sigterm_as_interrupt
 
 LEARNER = "nav_a3c"
 STAGES = ("static_goal_static_spawn_static_map", "static_goal_random_spawn_static_map",
@@ -514,12 +515,17 @@ def load_preset(name_or_path) -> Preset:
     text_arg = os.fspath(name_or_path)
     if text_arg in shipped_presets():
         path = resources.files("mjnav") / "presets" / f"{text_arg}.toml"
-        return parse_preset(path.read_text(), name=text_arg)
+        return parse_preset(path.read_text(encoding="utf-8"), name=text_arg)
     path = Path(text_arg)
     if not path.is_file():
         raise ValueError(f"no preset {text_arg!r}: not a shipped preset "
                          f"({', '.join(shipped_presets())}) nor a file")
-    return parse_preset(path.read_text(), name=str(path))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"preset {path} is not UTF-8 text (byte {exc.start}: "
+                         f"{exc.object[exc.start:exc.start + 1]!r}); save it as UTF-8") from None
+    return parse_preset(text, name=str(path))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -990,13 +996,20 @@ def run_suite(preset, root, backend, log: Callable[[str], None] | None = None) -
     ``backend``: a :mod:`mjnav.backends` backend, e.g. ``LocalBackend()`` (the backends sit above
     this module and call :func:`run_trial`).  ``log``: where the progress lines go besides ``suite.log``
     (default: stdout).  A failed trial is run again, up to ``max_retries`` times in this call.
-    Ctrl-C stops the running trials (they keep their checkpoints and episodes) and re-raises.
+    Ctrl-C or SIGTERM stops the running trials (they keep their checkpoints and episodes) and
+    raises KeyboardInterrupt; the same call again resumes.  A second process running a suite into
+    ``root`` is refused (:class:`mjnav.files.DirectoryLocked`, naming the holder's pid).
     """
     preset = preset if isinstance(preset, Preset) else load_preset(preset)
     root = Path(root).resolve()
     trials = expand(preset)
     check_trials(trials)
-    claim_root(root, preset)
+    with DirectoryLock(root, f"suite {preset.name}"), sigterm_as_interrupt():
+        claim_root(root, preset)
+        return _run_trials(preset, root, trials, backend, log)
+
+
+def _run_trials(preset: Preset, root: Path, trials: list[Trial], backend, log) -> SuiteReport:
     log_file = open(root / LOG_FILE, "a", buffering=1)
     say = log or (lambda line: print(line, flush=True))
 

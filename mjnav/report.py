@@ -4,7 +4,8 @@
     path = report.write_report("results/smoke")     # results/smoke/report/report.md
 
 or ``mjnav report results/smoke``.  It reads what :func:`mjnav.experiments.run_suite` wrote
-(``preset.toml``, ``summary.csv``, ``trials/ID/result.json``, ``attention.json``) and writes,
+(``preset.toml``, ``trials/ID/result.json``, ``attention.json``; the rows come from the trials'
+own results, so a lost ``summary.csv`` loses nothing) and writes,
 in ``ROOT/report/`` (every file atomically):
 
 * ``report.md``: the run (preset, agent, budgets, episodes, trials done or failed), then one
@@ -38,7 +39,6 @@ ratio of means, DI with Manhattan distances.
 
 from __future__ import annotations
 
-import csv
 import math
 import statistics
 from dataclasses import dataclass
@@ -61,10 +61,6 @@ PAPER_VARIANT = (True, 0.0)          # The paper's tables: random textures on, a
 # The count each metric's mean is over (see the module docstring).
 N_COLUMN = {"reward": "episodes", "goals": "episodes", "spl": "episodes", "latency": "latency_n",
             "di": "di_n", "di_manhattan": "di_n", "shortest_path_rate": "shortest_path_rate_n"}
-_INT_COLUMNS = {"seed", "stage", "train_maps", "train_steps", "map_id", "episodes", "latency_n",
-                "di_n", "shortest_path_rate_n"}
-_STR_COLUMNS = {"study", "trial_id", "eval_label", "agent", "planning_map", "planning_side",
-                "goal_cell", "task", "map_set"}
 _METRIC_LABELS = {"reward": "reward", "latency_rom": "latency 1:>1",
                   "di_manhattan": "DI (Manhattan)"}
 
@@ -83,7 +79,7 @@ class Results:
 
     root: Path
     preset: Preset
-    rows: list[dict]            # summary.csv, typed (ints, floats, bools; None for empty).
+    rows: list[dict]            # The finished trials' rows (summary.csv's, from result.json).
     trials: list                # experiments.Trial of the preset's grid.
     status: dict[str, dict]     # trial id -> its result.json (absent: never finished).
     strips: list[dict]          # attention.json's strips (checkpoint relative to root).
@@ -93,27 +89,6 @@ class Results:
 
     def trials_of(self, study: str) -> list:
         return [t for t in self.trials if study in t.studies]
-
-
-def _value(column: str, text: str):
-    if text == "":
-        return None
-    if column in _STR_COLUMNS:
-        return text
-    if column == "random_textures":
-        return text == "True"
-    if column in _INT_COLUMNS:
-        return int(float(text))
-    try:
-        return float(text)
-    except ValueError:
-        return text
-
-
-def read_summary(path) -> list[dict]:
-    """``summary.csv``'s rows with typed values (ints, floats with nan, bools, None)."""
-    with open(path, newline="") as f:
-        return [{k: _value(k, v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
 def load_results(results_dir) -> Results:
@@ -132,13 +107,12 @@ def load_results(results_dir) -> Results:
         preset = experiments.parse_preset(preset_path.read_text(), name=str(preset_path))
     except ValueError as exc:
         raise NotAResultsDir(f"{root} holds an unreadable {PRESET_FILE}: {exc}") from None
-    summary = root / SUMMARY_FILE
-    try:
-        rows = read_summary(summary) if summary.is_file() else []
-    except (OSError, ValueError, csv.Error) as exc:
-        raise ValueError(f"{summary} is not readable: {exc}") from None
     trials = experiments.expand(preset)
     status = {t.id: r for t in trials if (r := experiments.read_result(root, t.id)) is not None}
+    # The trials' own result.json files are the record; summary.csv is derived from them (by
+    # the suite), so a lost or garbled summary.csv loses nothing here.
+    rows = [row for t in trials if status.get(t.id, {}).get("status") == "done"
+            for row in status[t.id].get("rows", [])]
     strips = []
     if (root / ATTENTION_FILE).is_file():
         try:
@@ -278,8 +252,8 @@ def _header(res: Results) -> list[str]:
         f"{p.image_size}x{p.image_size} RGB; studies 1 and 3 with apples p={p.eval.apple_prob:g}, "
         f"random textures {fmt(p.eval.random_textures)}.",
         f"* Trials: {done} of {len(res.trials)} done, {len(failed)} failed, "
-        f"{len(res.trials) - done - len(failed)} not run yet; {len(res.rows)} rows in "
-        f"`{SUMMARY_FILE}`.",
+        f"{len(res.trials) - done - len(failed)} not run yet; {len(res.rows)} rows "
+        f"(`{SUMMARY_FILE}`).",
     ]
     for tid in failed:
         err = (res.status[tid].get("error") or "").strip().splitlines()[-1:] or ["?"]
@@ -768,8 +742,8 @@ def write_report(results_dir, attention: bool = True) -> Path:
     lines += _section_planning(res)
     lines += _section_attention(res, out, figures, attention)
     lines += _section_training(res, out, figures)
-    lines += ["---", f"Written by `mjnav report` from `{SUMMARY_FILE}` ({len(res.rows)} rows), "
-              f"`{TRIALS_DIR}/*/result.json` and `{ATTENTION_FILE}`; figures: "
+    lines += ["---", f"Written by `mjnav report` from `{TRIALS_DIR}/*/result.json` "
+              f"({len(res.rows)} rows) and `{ATTENTION_FILE}`; figures: "
               + (", ".join(f"`{f}`" for f in figures) or "none") + "."]
     path = out / REPORT_FILE
     text = "\n".join(lines) + "\n"

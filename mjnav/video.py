@@ -183,9 +183,13 @@ class _AtomicVideo:
 
     def __init__(self, out_path: str, ext: str, fps: float):
         directory = os.path.dirname(os.path.abspath(out_path))
-        os.makedirs(directory, exist_ok=True)
-        fd, self._tmp = tempfile.mkstemp(prefix=f".{os.path.basename(out_path)}.", suffix=ext,
-                                         dir=directory)
+        try:
+            os.makedirs(directory, exist_ok=True)
+            fd, self._tmp = tempfile.mkstemp(prefix=f".{os.path.basename(out_path)}.", suffix=ext,
+                                             dir=directory)
+        except OSError as exc:  # Name the video asked for, not the temporary file beside it.
+            raise OSError(f"cannot write the video {out_path}: {exc.strerror or exc} "
+                          f"(in {directory})") from None
         os.close(fd)
         self._out = out_path
         try:

@@ -4,17 +4,21 @@ import csv
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import numpy as np
 import pytest
 
-from mjnav import cli, metrics
-from mjnav.evaluate import (EPISODES_FILE, SUMMARY_COLUMNS, SUMMARY_FILE, evaluate,
-                            read_records, summarize_records)
+from mjnav import cli, maps, metrics
+from mjnav.evaluate import (CONFIG_FILE, EPISODES_FILE, POOL_RESTARTS, SNAPSHOT_FILE,
+                            SUMMARY_COLUMNS, SUMMARY_FILE, evaluate, read_records,
+                            summarize_records)
+from mjnav.files import DirectoryLocked, file_sha256
 
 STATIC = "static_goal_static_spawn_static_map"
 RANDOM_GOAL = "random_goal_random_spawn_static_map"
@@ -181,6 +185,9 @@ def test_killed_run_resumes_without_duplicates(tmp_path):
                 break
             assert proc.poll() is None, "the evaluation ended before it could be killed"
             time.sleep(0.02)
+        # A second process on the same directory is refused, naming the one that holds it.
+        with pytest.raises(DirectoryLocked, match=rf"in use by pid {proc.pid} \(evaluate random"):
+            evaluate(**RESUMED, out_dir=out, progress=False)
         proc.kill()
     finally:
         proc.wait()
@@ -189,7 +196,7 @@ def test_killed_run_resumes_without_duplicates(tmp_path):
     with open(out / EPISODES_FILE, "a") as f:
         f.write('{"agent": "random", "task": "ran')  # The torn write of a killed run.
 
-    evaluate(**RESUMED, out_dir=out, progress=False)
+    evaluate(**RESUMED, out_dir=out, progress=False)  # The dead process's lock is taken over.
     lines = _lines(out)
     assert sorted(_keys(map(json.loads, lines))) == [(127, e) for e in range(8)]
 
@@ -197,6 +204,112 @@ def test_killed_run_resumes_without_duplicates(tmp_path):
     evaluate(**RESUMED, out_dir=fresh, progress=False)
     assert sorted(lines) == sorted(_lines(fresh))
     assert (out / SUMMARY_FILE).read_text() == (fresh / SUMMARY_FILE).read_text()
+
+
+# ---- lost workers ----
+def _pool_workers():
+    """Pids of this process's children that run multiprocessing's spawn_main (pool workers)."""
+    pids = []
+    for tid in os.listdir(f"/proc/{os.getpid()}/task"):
+        with open(f"/proc/{os.getpid()}/task/{tid}/children") as f:
+            pids += [int(p) for p in f.read().split()]
+    workers = []
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if b"spawn_main" in f.read():
+                    workers.append(pid)
+        except FileNotFoundError:
+            pass
+    return workers
+
+
+LOST_WORKER = dict(agent="random", task=RANDOM_GOAL, map_set="09x09-training", map_ids=[127, 169],
+                   episodes=3, seed=2, workers=2, task_kwargs={"image_size": 16, "episode_steps": 300})
+
+
+def test_a_killed_worker_is_replaced_and_its_episodes_rerun(tmp_path, capfd):
+    out = tmp_path / "lost"
+    killed = []
+
+    def kill_one_worker_after_the_first_record():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not killed:
+            path = out / EPISODES_FILE
+            workers = _pool_workers()
+            if path.exists() and path.read_bytes().count(b"\n") >= 1 and workers:
+                os.kill(workers[0], signal.SIGKILL)  # As the OOM killer would.
+                killed.append(workers[0])
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=kill_one_worker_after_the_first_record)
+    watcher.start()
+    rows = evaluate(**LOST_WORKER, out_dir=out, progress=False)
+    watcher.join()
+    assert killed, "no worker was killed"
+    assert "a worker process died; rerunning" in capfd.readouterr().err
+    assert [r["episodes"] for r in rows] == [3, 3]
+
+    fresh = tmp_path / "fresh"
+    evaluate(**LOST_WORKER, out_dir=fresh, progress=False)
+    assert sorted(_lines(out)) == sorted(_lines(fresh))
+    assert (out / SUMMARY_FILE).read_text() == (fresh / SUMMARY_FILE).read_text()
+
+
+class DiesOnMap169:
+    """An agent whose process is killed on map 169, every time: the retries must end."""
+
+    def __init__(self, env, seed=0):
+        if str(env.task.maze) == str(maps.load("09x09-training", 169)):
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    def reset(self):
+        pass
+
+    def act(self, timestep):
+        return FORWARD
+
+
+def test_retries_are_bounded_and_finished_episodes_kept(tmp_path):
+    out = tmp_path / "doomed"
+    with pytest.raises(RuntimeError, match=rf"died {POOL_RESTARTS + 1} times; 2 episode\(s\) not run"):
+        evaluate(DiesOnMap169, STATIC, "09x09-training", [127, 169], 2, out, workers=2,
+                 task_kwargs={"image_size": 16, "episode_steps": 20}, progress=False)
+    assert sorted(_keys(read_records(out / EPISODES_FILE))) == [(127, 0), (127, 1)]
+
+
+# ---- a checkpoint that changes ----
+def _save_tiny_checkpoint(path, seed):
+    import torch
+
+    from mjnav.agents.nav_a3c import NavA3C
+    from mjnav.train.checkpoint import save_checkpoint
+    from mjnav.train.config import A3CConfig
+    from mjnav.train.optim import make_optimizer
+
+    config = A3CConfig(image_size=32, workers=1)
+    torch.manual_seed(seed)
+    model = NavA3C(config.net)
+    save_checkpoint(path, config, model, make_optimizer(config, model.parameters()), 0, {}, {})
+
+
+def test_a_changed_checkpoint_is_not_mixed_into_a_resumed_evaluation(tmp_path):
+    ckpt, out = tmp_path / "run" / "checkpoint.pt", tmp_path / "eval"
+    ckpt.parent.mkdir()
+    _save_tiny_checkpoint(ckpt, seed=0)
+    args = dict(task=STATIC, map_set="09x09-training", map_ids=[127], seed=0,
+                task_kwargs={"image_size": 32, "episode_steps": 20}, progress=False)
+    evaluate(str(ckpt), episodes=2, out_dir=out, **args)
+    config = json.loads((out / CONFIG_FILE).read_text())
+    assert config["agent_sha256"] == file_sha256(ckpt) == file_sha256(out / SNAPSHOT_FILE)
+
+    _save_tiny_checkpoint(ckpt, seed=1)  # The live run wrote a new checkpoint meanwhile.
+    before = _lines(out)
+    with pytest.raises(ValueError, match=r"as it was before it changed \(sha256 [0-9a-f]{12} then"):
+        evaluate(str(ckpt), episodes=3, out_dir=out, **args)
+    assert _lines(out) == before
+    rows = evaluate(str(ckpt), episodes=3, out_dir=tmp_path / "eval_new", **args)
+    assert rows[0]["episodes"] == 3
 
 
 def test_read_records_drops_a_torn_last_line(tmp_path):

@@ -249,6 +249,23 @@ def test_failed_trial_is_recorded_retried_and_resumed(tmp_path, capsys):
         assert [r["trial_id"] for r in csv.DictReader(f)] == [t.id for t in trials]
 
 
+def test_a_preset_that_is_not_utf8_is_named(tmp_path, capsys):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(TINY.replace('agent = "random"', 'agent = "random"\nname = "caf\xe9"')
+                     .encode("latin-1"))
+    with pytest.raises(ValueError, match=rf"preset {re.escape(str(path))} is not UTF-8 text"):
+        load_preset(path)
+    assert cli.main(["suite", "--preset", str(path), "--out", str(tmp_path / "o"),
+                     "--dry-run"]) == 2
+    assert "is not UTF-8" in capsys.readouterr().err
+
+
+def test_dry_run_refuses_an_unknown_agent(tmp_path, capsys):
+    path = _write(tmp_path, TINY.replace('baselines = ["oracle"]', 'baselines = ["orakel"]'))
+    assert cli.main(["suite", "--preset", str(path), "--out", "unused", "--dry-run"]) == 2
+    assert "unknown agent 'orakel'" in capsys.readouterr().err
+
+
 def test_dry_run_lists_trials(capsys):
     assert cli.main(["suite", "--preset", "paper", "--out", "unused", "--dry-run"]) == 0
     out = capsys.readouterr().out
@@ -313,3 +330,46 @@ def test_learner_trial_trains_evaluates_and_resumes(tmp_path):
     again = _result(root, learner.id)
     assert again["status"] == "done" and os.stat(ckpt).st_mtime_ns == stamp
     assert json.dumps(again["rows"]) == json.dumps(result["rows"])  # Deterministic evaluation.
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_suite_with_its_training_saved_and_a_rerun_resumes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from mjnav.train import load_checkpoint
+
+    root = tmp_path / "out"
+    preset = LEARNER_PRESET.replace("steps = 200", "steps = 6000").replace(
+        "log_interval_s = 2.0", "log_interval_s = 1.0").replace("[attention]", "").replace(
+        "[[attention.strips]]\nlabel = \"own-map\"\ntrain_stage = 1\ntrain_map = 127\n"
+        "stage = 1\nmap_id = 127\n", "")
+    command = [sys.executable, "-m", "mjnav", "suite", "--preset",
+               str(_write(tmp_path, preset)), "--out", str(root), "--parallel", "1"]
+    learner = expand(parse_preset(preset))[0]
+    progress = root / "trials" / learner.id / "train" / "progress.csv"
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (progress.exists() and progress.read_text().count("\n") >= 3):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.1)
+        # A second suite on the same directory is refused while this one runs.
+        second = subprocess.run(command, capture_output=True, text=True)
+        assert second.returncode == 1 and f"in use by pid {proc.pid}" in second.stderr
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "leaked" not in err and "Traceback" not in err
+    saved = load_checkpoint(root / "trials" / learner.id / "train" / "checkpoint.pt").global_step
+    assert 0 < saved < 6000
+
+    rerun = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    log_text = (root / "trials" / learner.id / "log.txt").read_text()
+    assert f"resuming from step {saved} of 6000" in log_text
+    assert _result(root, learner.id)["status"] == "done"

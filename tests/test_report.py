@@ -8,6 +8,7 @@ maps), the oracle baseline on every evaluation, one attention strip.
 import csv
 import math
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -125,6 +126,16 @@ def test_numbers_come_from_summary_csv(results, written):
     mean = sum(int(r["shortest_path_rate_n"]) * float(r["shortest_path_rate"]) for r in plan
                if int(r["shortest_path_rate_n"])) / n
     assert re.search(rf"\| square \| both \| oracle \| [^|]+ \| 2 \| {n} \| {mean:.2f}", text)
+
+
+def test_a_lost_or_garbled_summary_csv_loses_no_row(results, written, tmp_path):
+    _, text = written
+    copy = tmp_path / "results"
+    shutil.copytree(results, copy)
+    (copy / "summary.csv").unlink()
+    assert report.write_report(copy).read_text() == text
+    (copy / "summary.csv").write_bytes(b"\xff\xfe not, a\ncsv")
+    assert report.write_report(copy).read_text() == text
 
 
 def test_training_section_lists_each_model_from_its_progress_csv(results, written):

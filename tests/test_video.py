@@ -149,6 +149,12 @@ def test_bad_extension_and_failed_runs_leave_no_file(env, tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["old.gif"]
 
 
+def test_an_unwritable_directory_is_named_with_the_video(env):
+    # /proc takes no new files, even from root (for whom permission bits do not apply).
+    with pytest.raises(OSError, match=r"cannot write the video /proc/run\.gif: .* \(in /proc\)"):
+        video.record_episode(env, turn_left, 5, "/proc/run.gif", size=SIZE)
+
+
 def test_parse_ids():
     assert cli.parse_ids("1-3,7, 2") == [1, 2, 3, 7]
     for bad in ("", "3-1", "a-4", "1,,2"):

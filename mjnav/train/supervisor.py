@@ -20,14 +20,13 @@ import json
 import os
 import queue as queue_module
 import signal
-import threading
 import time
 from pathlib import Path
 
 import torch
 import torch.multiprocessing as mp
 
-from mjnav.files import atomic_write_text
+from mjnav.files import DirectoryLock, atomic_write_text
 from mjnav.train.checkpoint import (CHECKPOINT_NAME, NonFiniteWeights, load_checkpoint,
                                     restore_training_state, save_checkpoint)
 from mjnav.train.config import A3CConfig, make_env
@@ -143,8 +142,16 @@ def train(config: A3CConfig, out_dir, resume: bool = False, show_progress: bool 
     ``max_worker_restarts`` (after saving a checkpoint), and
     :class:`~mjnav.train.checkpoint.NonFiniteWeights` when training stops being finite (the last
     finite checkpoint is kept).
+    A second process training into the same ``out_dir`` is refused
+    (:class:`mjnav.files.DirectoryLocked`, naming the holder's pid).
     """
     out = Path(out_dir)
+    with DirectoryLock(out, "train"):
+        return _train(config, out, resume, show_progress, time_limit_s)
+
+
+def _train(config: A3CConfig, out: Path, resume: bool, show_progress: bool | None,
+           time_limit_s: float | None) -> dict:
     config_path, ckpt_path = out / "config.json", out / CHECKPOINT_NAME
     ckpt = None
     if resume:
@@ -183,6 +190,8 @@ def train(config: A3CConfig, out_dir, resume: bool = False, show_progress: bool 
         log.write(warning)
     log.write(f"a3c: {n_workers} workers x {config.envs_per_worker} environments, "
               f"{config.batch_size} agent steps per update; run directory {out}")
+    if ckpt is not None:
+        log.write(f"a3c: resuming from step {start_step} of {config.total_steps}")
     procs: dict[int, object] = {}
     incarnation = dict.fromkeys(range(n_workers), 0)
     restarts = dict.fromkeys(range(n_workers), 0)
@@ -241,11 +250,6 @@ def train(config: A3CConfig, out_dir, resume: bool = False, show_progress: bool 
                                    global_step, messages, stop_event,
                                    rng_state=worker_rng.get(rank) if incarnation[rank] == 0 else None)
 
-    def on_sigterm(signum, frame):  # A polite kill (e.g. preemption) saves like Ctrl-C.
-        raise KeyboardInterrupt
-
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    previous_term = signal.signal(signal.SIGTERM, on_sigterm) if in_main_thread else None
     try:
         for rank in range(n_workers):
             spawn(rank)
@@ -326,8 +330,6 @@ def train(config: A3CConfig, out_dir, resume: bool = False, show_progress: bool 
                 p.join(timeout=5)
         messages.cancel_join_thread()
         log.close()
-        if in_main_thread:
-            signal.signal(signal.SIGTERM, previous_term)
 
     summary = {"out": str(out), "global_step": int(global_step.value), "start_step": start_step,
                "interrupted": interrupted, "stopped_early": stopped_early,
