@@ -131,6 +131,15 @@ def test_oracle_collects_goals_on_map_127_with_low_inefficiency():
     env.close()
 
 
+def test_the_baselines_drive_with_the_mirowski8_action_set():
+    # mirowski8 puts strafing where paper4 has the turns: the baselines must use its indices.
+    for agent_cls, steps in ((OracleAgent, 200), (WallFollowerAgent, 200), (ExplorerAgent, 200)):
+        env = make(maze=L_CORRIDOR, image_size=16, episode_steps=steps, action_set="mirowski8")
+        hits, _, _, _ = run(env, agent_cls(env), steps)
+        assert len(hits) >= 2, agent_cls.__name__
+        env.close()
+
+
 # ---- wall follower ----
 
 def test_wall_follower_turns_out_of_a_dead_end_to_the_goal():

@@ -212,7 +212,8 @@ class ExplorerAgent:
     """
 
     def __init__(self, env: dm_env.Environment, seed: int = 0):
-        """``env`` and ``seed`` are unused: the explorer reads only its observations."""
+        """``env`` gives the action set; ``seed`` is unused: the explorer is deterministic."""
+        self._to_env = steering.env_action_table(env)
         self.reset()
 
     def reset(self) -> None:
@@ -294,4 +295,4 @@ class ExplorerAgent:
                 target = steering.pick_waypoint(free & ~blocked, position, rest)
                 action = steering.steer_to(position, yaw, target)
         self._last_pose, self._last_action = ((position[0], position[1]), yaw), action
-        return action
+        return self._to_env[action]

@@ -35,6 +35,7 @@ class OracleAgent:
     def __init__(self, env: dm_env.Environment, seed: int = 0):
         """Keeps ``env`` to read its current maze; ``seed`` is unused (the oracle is deterministic)."""
         self._env = env
+        self._to_env = steering.env_action_table(env)
         self._maze: Maze | None = None
         self._open_xy: np.ndarray | None = None
 
@@ -60,4 +61,4 @@ class OracleAgent:
         position, yaw = obs["position"], float(obs["yaw"])
         open_xy = self._grid(self._env.task.maze)
         target = steering.pick_waypoint(open_xy, position, self.path(position, obs["goal_position"]))
-        return steering.steer_to(position, yaw, target)
+        return self._to_env[steering.steer_to(position, yaw, target)]

@@ -22,6 +22,7 @@ import numpy as np
 from mjnav.geometry import GEOMETRY
 
 FORWARD, BACKWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3  # The paper4 action set.
+PAPER4 = ("forward", "backward", "turn_left", "turn_right")  # Their names, in that order.
 
 # Turning is done when the heading error is within half a turn step; a little more than half
 # keeps the servo's overshoot (a few degrees of spill into the next step) from causing chatter.
@@ -34,6 +35,20 @@ _SAMPLE_SPACING = 0.15
 # The first part of a segment, within this distance of the agent, is not checked: an agent that
 # already brushes a wall must still be able to drive away from it.
 _START_SKIP = 0.12
+
+
+def env_action_table(env) -> tuple[int, ...]:
+    """``env``'s action index of each paper4 action, indexed by FORWARD .. TURN_RIGHT.
+
+    The baselines decide in paper4 terms whatever action set the task uses; mirowski8 has the
+    same four actions at other indices (strafing sits at 2 and 3).
+    """
+    names = tuple(env.task.action_names)
+    missing = [name for name in PAPER4 if name not in names]
+    if missing:
+        raise ValueError(f"the baselines need the actions {', '.join(PAPER4)}; this task's "
+                         f"action set has no {', '.join(missing)}")
+    return tuple(names.index(name) for name in PAPER4)
 
 
 def wrap_angle(angle: float) -> float:

@@ -111,8 +111,9 @@ class WallFollowerAgent:
     """
 
     def __init__(self, env: dm_env.Environment, seed: int = 0, switch_prob: float = SWITCH_PROB):
-        """``env`` is unused; ``seed`` seeds the moments of the hand switches, which happen with
-        probability ``switch_prob`` per step (0: a pure left-hand rule)."""
+        """``env`` gives the action set; ``seed`` seeds the moments of the hand switches, which
+        happen with probability ``switch_prob`` per step (0: a pure left-hand rule)."""
+        self._to_env = steering.env_action_table(env)
         self._rng = np.random.default_rng(seed)
         self._switch_prob = switch_prob
         self.reset()
@@ -133,7 +134,7 @@ class WallFollowerAgent:
 
     def _chose(self, rule: str, action: int) -> int:
         self.rule = rule
-        return action
+        return self._to_env[action]
 
     def act(self, timestep: dm_env.TimeStep) -> int:
         """The next action of the hand rule for this depth image."""
