@@ -52,6 +52,23 @@ def _one_line(message: str) -> str:
 parse_ids = maps.parse_ids
 
 
+def task_default(name: str):
+    """The default of the nav_maze task argument ``name`` (from build_environment's signature)."""
+    import inspect
+
+    from mjnav.suite import nav_maze
+
+    return inspect.signature(nav_maze.build_environment).parameters[name].default
+
+
+def _cell(text: str) -> list[int]:
+    """An argparse type: ``ROW,COL`` as two ints >= 0."""
+    parts = text.split(",")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a cell; give ROW,COL, e.g. 1,7")
+    return [int(p) for p in parts]
+
+
 def add_env_arguments(parser: argparse.ArgumentParser) -> None:
     """The arguments that pick a nav_maze environment: task, maps, seed, image size."""
     from mjnav.suite import nav_maze
@@ -157,8 +174,20 @@ def add_eval(subparsers) -> None:
                         "runs on one of these maps")
     g.add_argument("--image-size", type=int, default=84,
                    help="egocentric image size in pixels (default: %(default)s)")
-    g.add_argument("--episode-steps", type=int, default=1200,
+    g.add_argument("--episode-steps", type=int, default=task_default("episode_steps"),
                    help="agent steps per episode (default: %(default)s)")
+    g.add_argument("--apple-prob", type=float, default=task_default("apple_prob"), metavar="P",
+                   help="probability of an apple on each free cell; the paper evaluates studies "
+                        "1 and 3 with 0 (default: %(default)s)")
+    g.add_argument("--textures", choices=("random", "fixed"), default="random"
+                   if task_default("random_textures") else "fixed",
+                   help="wall textures drawn per episode, or one fixed set (default: %(default)s)")
+    g.add_argument("--action-set", choices=tuple(nav_maze.ACTION_SETS),
+                   default=task_default("action_set"), help="discrete actions (default: %(default)s)")
+    g.add_argument("--goal-cell", type=_cell, default=None, metavar="ROW,COL",
+                   help="the goal's cell, for the static-goal stages (default: the map's)")
+    g.add_argument("--spawn-cell", type=_cell, default=None, metavar="ROW,COL",
+                   help="the spawn's cell, for the static-spawn stages (default: the map's)")
     g = p.add_argument_group("evaluation")
     g.add_argument("--agent", "--checkpoint", dest="agent", required=True,
                    help=f"agent name ({', '.join(sorted(AGENTS))}) or a NavA3C checkpoint "
@@ -174,6 +203,17 @@ def add_eval(subparsers) -> None:
     p.set_defaults(run=run_eval)
 
 
+def eval_task_kwargs(args: argparse.Namespace) -> dict:
+    """The task arguments of ``mjnav eval``: every setting named, as config.json records it."""
+    kwargs = {"image_size": args.image_size, "episode_steps": args.episode_steps,
+              "apple_prob": args.apple_prob, "random_textures": args.textures == "random",
+              "action_set": args.action_set}
+    for name in ("goal_cell", "spawn_cell"):
+        if getattr(args, name) is not None:
+            kwargs[name] = getattr(args, name)
+    return kwargs
+
+
 def run_eval(args: argparse.Namespace) -> int:
     """Runs the evaluation that ``mjnav eval``'s arguments describe and prints its summary."""
     import os
@@ -183,7 +223,7 @@ def run_eval(args: argparse.Namespace) -> int:
     rows = evaluate.evaluate(
         args.agent, args.task, args.map_set, parse_ids(args.maps), args.episodes, args.out,
         seed=args.seed, workers=args.workers, progress=not args.no_progress,
-        task_kwargs={"image_size": args.image_size, "episode_steps": args.episode_steps})
+        task_kwargs=eval_task_kwargs(args))
     print(evaluate.format_summary(rows))
     print(f"wrote {os.path.join(args.out, evaluate.SUMMARY_FILE)} and "
           f"{os.path.join(args.out, evaluate.EPISODES_FILE)}")
@@ -223,6 +263,7 @@ def run_suite(args: argparse.Namespace) -> int:
     preset = experiments.load_preset(args.preset)
     if args.dry_run:
         trials = experiments.expand(preset)
+        experiments.check_trials(trials)  # What the real run would refuse, the dry run refuses.
         for t in trials:
             evals = ", ".join(e.label for e in t.evals)
             print(f"{t.id}  [{', '.join(t.studies)}] cpus={t.cpus} evals: {evals}")
@@ -473,11 +514,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     0 on success, 2 for a bad argument or value, 1 when a file cannot be written or OpenGL
     cannot start, 130 on Ctrl-C; errors are one line on stderr, without a traceback.
     """
-    try:
-        from mjnav.render import RenderError
-    except ValueError as exc:  # Importing mjnav checks MUJOCO_GL.
-        print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)
-        return EXIT_USAGE
+    from mjnav._gl import RenderError
+
     try:
         args = build_parser().parse_args(argv)
         return int(args.run(args) or 0)

@@ -127,6 +127,13 @@ class Maze:
         """(rows, cols) of the grid."""
         return len(self.rows), len(self.rows[0])
 
+    @functools.cached_property
+    def wall_mask(self) -> np.ndarray:
+        """A read-only (rows, cols) bool array, True on the wall cells."""
+        mask = np.array([[ch == WALL for ch in row] for row in self.rows])
+        mask.flags.writeable = False
+        return mask
+
     def __getitem__(self, cell: Cell) -> str:
         r, c = cell
         return self.rows[r][c]

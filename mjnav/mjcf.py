@@ -9,7 +9,12 @@ swaps mazes with a few array writes instead of a recompile and a new GL context.
 * a goal and ``max_apples`` apples that the cameras see but nothing collides with,
 * the agent: a sphere on slide-x / slide-y / hinge-z joints driven by velocity servos along its
   own heading, so walls stop it through real contacts, with an egocentric camera ``eye`` at eye
-  height and a fixed orthographic top-down camera ``top`` for videos.
+  height and a fixed orthographic top-down camera ``top`` for videos,
+* a ``<statistic>`` whose center and extent frame the whole maze, so free cameras (MuJoCo's
+  simulate, dm_control.viewer, Shimmy's renderers) open on an overview.
+
+Mazes of up to :data:`MAX_MAZE_SIDE` cells a side compile; larger ones are refused with a
+ValueError before MuJoCo is called.
 
 Visuals are chosen for software GL, each measured on llvmpipe at 84x84: no shadows and no
 multisampling (12x), 32x32 2d textures rather than cube maps (+20%), a ceiling box rather than a
@@ -20,8 +25,12 @@ from __future__ import annotations
 
 import dataclasses
 
-import mujoco
-import numpy as np
+from mjnav._gl import require_backend
+
+require_backend()  # MuJoCo reads MUJOCO_GL when imported; a bad value is named here first.
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
 
 from mjnav import textures
 from mjnav.geometry import GEOMETRY, Geometry
@@ -31,6 +40,13 @@ from mjnav.render import AGENT_GROUP, HIDDEN_GROUP, SKY_GROUP
 HIDDEN_Z = -5.0  # Height of sunk walls, goals and apples: far below the floor, out of every view.
 GOAL_RADIUS_VISUAL = 0.22
 APPLE_RADIUS_VISUAL = 0.1
+NEAR_PLANE = 0.01  # Metres from a camera to its near clipping plane (the agent's eye to a wall: >= 0.16).
+MAX_COMPILED_FOVY = 179  # The largest fovy MuJoCo's compiler accepts (it refuses fovy >= 180).
+# The largest grid side compiled.  Cost grows fast with size: MuJoCo 3.17 parses a model in time
+# quadratic in its geom count (one box per cell), and every raised wall is drawn in every frame.
+# Measured on 2 shared cores with llvmpipe: 45x45 builds in 0.2 s and steps in 48 ms; 181x181
+# builds in 19 s and steps in 0.9 s; 255x255 builds in 100 s and steps in 2 s, 0.6 GB.
+MAX_MAZE_SIDE = 255
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,8 +68,33 @@ class MazeModel:
         return self.first_cell_geom + np.arange(rows * cols).reshape(rows, cols)
 
 
+def maze_extent(shape: tuple[int, int], geometry: Geometry = GEOMETRY) -> float:
+    """The model's ``stat.extent``: the diagonal of the maze's bounding box, in metres.
+
+    Free cameras open on ``stat.center`` from ``1.5 * stat.extent`` away (MuJoCo's
+    ``mjv_defaultFreeCamera``; dm_control.viewer's ``zoom_to_scene`` likewise), so with the
+    diagonal as the extent a viewer's first view frames the whole maze.
+    """
+    rows, cols = shape
+    s = geometry.cell_size
+    return float(np.sqrt((cols * s) ** 2 + (rows * s) ** 2 + geometry.wall_height ** 2))
+
+
+def check_shape(shape: tuple[int, int]) -> None:
+    """Raises ValueError naming ``shape`` when a side exceeds :data:`MAX_MAZE_SIDE` cells."""
+    rows, cols = shape
+    if max(rows, cols) > MAX_MAZE_SIDE:
+        raise ValueError(f"a {rows}x{cols} maze is too large: mjnav compiles mazes of at most "
+                         f"{MAX_MAZE_SIDE} cells a side (MuJoCo's build time grows with the square "
+                         "of the wall count; see mjnav.mjcf.MAX_MAZE_SIDE)")
+
+
 def maze_xml(shape: tuple[int, int], max_apples: int, geometry: Geometry = GEOMETRY) -> str:
-    """MJCF text of the model for mazes of ``shape`` (rows, cols); every cell starts as a wall."""
+    """MJCF text of the model for mazes of ``shape`` (rows, cols); every cell starts as a wall.
+
+    Raises ValueError for a shape past :data:`MAX_MAZE_SIDE` (see :func:`check_shape`).
+    """
+    check_shape(shape)
     rows, cols = shape
     g = geometry
     s = g.cell_size
@@ -65,20 +106,24 @@ def maze_xml(shape: tuple[int, int], max_apples: int, geometry: Geometry = GEOME
         for r in range(rows) for c in range(cols))
     apple_geoms = "\n".join(
         f'    <geom name="apple_{i}" type="sphere" size="{APPLE_RADIUS_VISUAL}" '
-        f'pos="0 0 {HIDDEN_Z}" material="apple" contype="0" conaffinity="0"/>'
+        f'pos="0 0 {HIDDEN_Z}" material="apple" group="{HIDDEN_GROUP}" contype="0" conaffinity="0"/>'
         for i in range(max_apples))
     texture_assets = "\n".join(
         f'    <texture name="wall_{i:02d}" type="2d" file="wall_{i:02d}.png"/>\n'
         f'    <material name="wall_{i:02d}" texture="wall_{i:02d}"/>'
         for i in range(textures.POOL_SIZE))
     top_z = g.wall_height + 10.0
+    extent = maze_extent(shape, geometry)
+    # MuJoCo's compiler refuses fovy >= 180 for every camera, though an orthographic camera's
+    # fovy is a length (the view's height in metres); compile_model writes larger values.
+    top_fovy = min(max(width, height), MAX_COMPILED_FOVY)
     return f"""<mujoco model="nav_maze_{rows}x{cols}">
   <compiler angle="radian"/>
   <option timestep="{g.physics_timestep}" integrator="implicitfast" gravity="0 0 0"/>
-  <statistic extent="1" center="{width / 2} {height / 2} {g.wall_height / 2}"/>
+  <statistic extent="{extent!r}" center="{width / 2} {height / 2} {g.wall_height / 2}"/>
   <visual>
     <quality shadowsize="0" offsamples="0"/>
-    <map znear="0.01" zfar="{2 * (width + height) + top_z}"/>
+    <map znear="{NEAR_PLANE / extent!r}" zfar="{(2 * (width + height) + top_z) / extent!r}"/>
     <headlight ambient="0.5 0.5 0.5" diffuse="0.55 0.55 0.55" specular="0 0 0"/>
   </visual>
   <asset>
@@ -99,7 +144,7 @@ def maze_xml(shape: tuple[int, int], max_apples: int, geometry: Geometry = GEOME
           contype="0" conaffinity="0"/>
 {apple_geoms}
     <camera name="top" pos="{width / 2} {height / 2} {top_z}" xyaxes="1 0 0 0 1 0"
-            projection="orthographic" fovy="{max(width, height)}"/>
+            projection="orthographic" fovy="{top_fovy}"/>
     <body name="agent" pos="0 0 {g.agent_radius}">
       <joint name="x" type="slide" axis="1 0 0"/>
       <joint name="y" type="slide" axis="0 1 0"/>
@@ -134,6 +179,9 @@ def compile_model(shape: tuple[int, int], max_apples: int,
     def camera(name: str) -> int:
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
 
+    rows, cols = shape
+    # The top view's true height in metres, past the compiler's check (see maze_xml).
+    model.cam_fovy[camera("top")] = max(rows, cols) * geometry.cell_size
     return MazeModel(
         model=model,
         shape=tuple(shape),
@@ -154,7 +202,7 @@ def place_maze(mm: MazeModel, maze: Maze, region_textures: dict[str, int],
     """
     if maze.shape != mm.shape:
         raise ValueError(f"maze shape {maze.shape} does not match the model's {mm.shape}")
-    wall = np.array([[ch == "*" for ch in row] for row in maze.rows])
+    wall = maze.wall_mask
     ids = mm.cell_geoms()
     mm.model.geom_pos[ids, 2] = np.where(wall, geometry.wall_height / 2, HIDDEN_Z)
     mm.model.geom_group[ids] = np.where(wall, 0, HIDDEN_GROUP)  # Sunk boxes are not even drawn.
@@ -164,15 +212,18 @@ def place_maze(mm: MazeModel, maze: Maze, region_textures: dict[str, int],
 
 def place_goal_and_apples(mm: MazeModel, goal_xy: tuple[float, float],
                           apple_xys: list[tuple[float, float]]) -> None:
-    """Moves the goal and the first ``len(apple_xys)`` apples into place; sinks the other apples."""
+    """Moves the goal and the first ``len(apple_xys)`` apples into place; sinks and hides the rest."""
     mm.model.geom_pos[mm.goal_geom] = (goal_xy[0], goal_xy[1], 0.35)
     for i, gid in enumerate(mm.apple_geoms):
         if i < len(apple_xys):
             mm.model.geom_pos[gid] = (apple_xys[i][0], apple_xys[i][1], 0.25)
+            mm.model.geom_group[gid] = 0
         else:
-            mm.model.geom_pos[gid, 2] = HIDDEN_Z
+            hide_apple(mm, i)
 
 
 def hide_apple(mm: MazeModel, index: int) -> None:
-    """Sinks apple ``index`` under the floor once it is collected."""
-    mm.model.geom_pos[mm.apple_geoms[index], 2] = HIDDEN_Z
+    """Sinks apple ``index`` under the floor and out of the scene once it is collected."""
+    gid = mm.apple_geoms[index]
+    mm.model.geom_pos[gid, 2] = HIDDEN_Z
+    mm.model.geom_group[gid] = HIDDEN_GROUP

@@ -10,19 +10,26 @@ from __future__ import annotations
 
 import atexit
 import importlib
-import os
 import weakref
 
-import mujoco
-import numpy as np
+from mjnav._gl import backend_failed, require_backend
+
+require_backend()  # MuJoCo reads MUJOCO_GL when imported; a bad value is named here first.
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
 
 # Geom group of the agent's own body: drawn in the top-down view, hidden from its own eyes.
 AGENT_GROUP = 3
 # Geom group of the sky ceiling: seen from the agent's eyes, hidden from the top-down view.
 SKY_GROUP = 4
-# Geom group never drawn: wall boxes of open cells, sunk under the floor.
+# Geom group never drawn: wall boxes of open cells and unused apples, sunk under the floor.
 HIDDEN_GROUP = 5
 
+
+# Scene slots beyond one per model geom: for drawn sites (nav_maze draws one, the agent's) and
+# the decorations MuJoCo adds when their visual flags are on (contact points, frames, ...).
+DECOR_GEOMS = 100
 
 _LIVE: "weakref.WeakSet[Renderer]" = weakref.WeakSet()
 
@@ -34,31 +41,31 @@ def _close_live_renderers() -> None:
         renderer.close()
 
 
-class RenderError(RuntimeError):
-    """Rendering could not start on this machine."""
-
-
 def _gl_context(width: int, height: int):
-    backend = os.environ.get("MUJOCO_GL", "egl").lower()
-    if backend == "glfw" and not os.environ.get("DISPLAY"):
-        raise RenderError("MUJOCO_GL=glfw needs a display but DISPLAY is unset; "
-                          "use MUJOCO_GL=egl (or osmesa) for headless rendering")
+    backend = require_backend()
     try:
         # Import the backend's module directly: mujoco.GLContext was bound to whatever MUJOCO_GL
         # said when mujoco was first imported, which may predate mjnav's choice.
         module = importlib.import_module(f"mujoco.{backend}")
         context = module.GLContext(width, height)
     except Exception as exc:  # The GL libraries raise many types; name the backend instead.
-        hint = " (apt-get install libosmesa6)" if backend == "osmesa" else \
-            " (apt-get install libegl1 libgl1-mesa-dri)" if backend == "egl" else ""
-        raise RenderError(f"could not create an OpenGL context with MUJOCO_GL={backend!r}{hint}: "
-                          f"{exc}") from exc
+        raise backend_failed(exc) from exc
     atexit.unregister(_close_live_renderers)
     atexit.register(_close_live_renderers)
     return context
 
 
-class SharedContext:
+class _NotCopyable:
+    """Refuses copy.deepcopy and pickling, which would duplicate a live OpenGL context."""
+
+    def __reduce_ex__(self, protocol):
+        raise TypeError(
+            f"a {type(self).__name__} owns an OpenGL context and cannot be copied or pickled, nor "
+            "can the mjnav environment that holds it; build another with mjnav.suite.load() and "
+            "the same task_kwargs (the same random seed gives the same episodes)")
+
+
+class SharedContext(_NotCopyable):
     """One OpenGL context that several :class:`Renderer` objects draw with, in one thread.
 
     Environments stepped together by one process (a training worker's batch) share one context
@@ -88,7 +95,7 @@ class SharedContext:
             self.gl = None
 
 
-class Renderer:
+class Renderer(_NotCopyable):
     """Renders cameras of one MuJoCo model into uint8 RGB and metric float32 depth images.
 
     Each image size gets its own offscreen buffer of exactly that size (made on first use):
@@ -98,12 +105,11 @@ class Renderer:
     renderer has its own.
     """
 
-    def __init__(self, model: mujoco.MjModel, max_geom: int = 1000, context: SharedContext | None = None):
+    def __init__(self, model: mujoco.MjModel, context: SharedContext | None = None):
         """Joins ``context`` (or creates a GL context); offscreen buffers come per image size on first render."""
         self._ctx = context if context is not None else SharedContext()
         self._ctx._acquire()
         self._ctx.make_current()
-        self._max_geom = max_geom
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._option = mujoco.MjvOption()
@@ -113,10 +119,15 @@ class Renderer:
         _LIVE.add(self)
 
     def set_model(self, model: mujoco.MjModel) -> None:
-        """Points the renderer at a (new) model, keeping the GL context."""
+        """Points the renderer at a (new) model, keeping the GL context.
+
+        The scene has a slot for every geom of the model (plus :data:`DECOR_GEOMS`): a full
+        scene drops the geoms past its ``maxgeom`` with only a logged warning, walls of large mazes
+        included.
+        """
         self._free_buffers()
         self._model = model
-        self._scene = mujoco.MjvScene(model, maxgeom=self._max_geom)
+        self._scene = mujoco.MjvScene(model, maxgeom=model.ngeom + DECOR_GEOMS)
         self._near = model.vis.map.znear * model.stat.extent
         self._far = model.vis.map.zfar * model.stat.extent
 

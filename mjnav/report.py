@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from mjnav.files import atomic_write, atomic_write_text
-from mjnav import experiments, paper
+from mjnav import aggregates, experiments, paper
 from mjnav.experiments import (ATTENTION_FILE, LEARNER, PRESET_FILE, RANDOM_MAP_STAGE, STAGES,
                                SUMMARY_FILE, TRIALS_DIR, Preset)
 
@@ -326,6 +326,7 @@ def _section_stages(res: Results, out: Path, figures: list[str]) -> list[str]:
             rs = [r for r in by_stage[stage] if r["agent"] == agent]
             table.append([stage] + _stage_row(agent, rs))
     lines += ["Per stage (all maps):", "", md_table(header, table), ""]
+    lines += _aggregate_lines(res, by_stage, ref)
 
     per_map = []
     for stage in sorted(by_stage):
@@ -348,6 +349,28 @@ def _section_stages(res: Results, out: Path, figures: list[str]) -> list[str]:
               f"(ratio of means) and DI (Manhattan) of each agent, ± the std over episodes; "
               f"dashed: the paper's value for the stage (DI: its median).*", ""]
     return lines
+
+
+def _aggregate_lines(res: Results, by_stage: dict, ref: dict) -> list[str]:
+    """Study 1's reward aggregated over maps: IQM, mean and median with rliable's intervals."""
+    table = []
+    for stage in sorted(by_stage):
+        agents = _agents(by_stage[stage])
+        scores = {a: aggregates.episode_scores(res.root, [r for r in by_stage[stage]
+                                                          if r["agent"] == a]) for a in agents}
+        estimates = aggregates.interval_estimates(scores, seed=stage)
+        paper_mean = ref.get(STAGES[stage - 1], {}).get("reward", math.nan)
+        for agent in agents:
+            e = estimates[agent]
+            table.append([stage, agent, scores[agent].shape[1], scores[agent].shape[0]]
+                         + [f"{fmt(p)} [{fmt(lo)}, {fmt(hi)}]" for p, lo, hi in
+                            (e[name] for name in aggregates.AGGREGATES)] + [fmt(paper_mean)])
+    return ["Reward aggregated over maps, with 95% stratified-bootstrap intervals (episodes "
+            "resampled within each map; rliable, Agarwal et al. 2021).  The IQM is the mean of "
+            "the middle half of all episodes' rewards; mean and median are of the per-map means, "
+            "as the paper reports them:", "",
+            md_table(("Stage", "Agent", "Maps", "Episodes per map", "IQM", "Mean of maps",
+                      "Median of maps", "Paper: mean of maps"), table), ""]
 
 
 def _figure_stages(rows, by_stage: dict, ref: dict, path: Path) -> None:

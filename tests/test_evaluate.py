@@ -374,3 +374,24 @@ def test_cli_eval_prints_the_summary_table(tmp_path, capsys):
     assert len(_lines(out)) == 2
     assert cli.main(argv + ["--agent", "nobody"]) == 2
     assert "unknown agent 'nobody'; known agents:" in capsys.readouterr().err
+
+
+def test_cli_eval_sets_and_records_the_task(tmp_path, capsys):
+    out = tmp_path / "task"
+    argv = ["eval", "--agent", "oracle", "--task", STATIC, "--maps", "127", "--episodes", "1",
+            "--out", str(out), "--image-size", "16", "--episode-steps", "60", "--no-progress",
+            "--apple-prob", "0", "--textures", "fixed", "--action-set", "mirowski8",
+            "--goal-cell", "1,7", "--spawn-cell", "1,5"]
+    assert cli.main(argv) == 0
+    recorded = json.loads((out / CONFIG_FILE).read_text())["task_kwargs"]
+    assert recorded == {"image_size": 16, "episode_steps": 60, "apple_prob": 0.0,
+                        "random_textures": False, "action_set": "mirowski8",
+                        "goal_cell": [1, 7], "spawn_cell": [1, 5]}
+    (record,) = read_records(out / EPISODES_FILE)
+    assert record["goal_cell"] == [1, 7] and record["spawn_cell"] == [1, 5]
+    assert record["apples"] == 0 and record["goals"] >= 1  # The oracle walks 2 cells to the goal.
+    capsys.readouterr()
+    assert cli.main([a if a != "0" else "0.5" for a in argv]) == 2  # Another apple_prob.
+    assert "apple_prob" in capsys.readouterr().err
+    assert cli.main(argv[:-2] + ["--spawn-cell", "1,x"]) == 2
+    assert "'1,x' is not a cell; give ROW,COL" in capsys.readouterr().err

@@ -93,6 +93,10 @@ def test_report_has_every_study_with_budgets_and_paper_numbers(results, written)
     assert "training budget (agent steps, from `preset.toml`): 100" in stages
     stage1 = ref["stages"][experiments.STAGES[0]]
     assert f"| 1 | paper: NavA3C+D1D2L | – | 10 | 100 | {stage1['reward']:.2f} |" in stages
+    # rliable's aggregates: one map, two episodes; the paper's mean of maps beside them.
+    assert "95% stratified-bootstrap intervals" in stages
+    assert re.search(rf"\| 1 \| oracle \| 1 \| 2 \| [-\d.]+ \[[-\d.]+, [-\d.]+\] \|.* \| "
+                     rf"{stage1['reward']:.2f} \|", stages)
     unseen = _section(text, "## Study 2")
     assert "| 1 | textures on, apples 0 | nav_a3c | 100 |" in unseen
     assert "textures off, apples 0 | nav_a3c" in unseen
@@ -132,10 +136,11 @@ def test_a_lost_or_garbled_summary_csv_loses_no_row(results, written, tmp_path):
     _, text = written
     copy = tmp_path / "results"
     shutil.copytree(results, copy)
+    expected = text.replace(str(results), str(copy))  # The header names the directory.
     (copy / "summary.csv").unlink()
-    assert report.write_report(copy).read_text() == text
+    assert report.write_report(copy).read_text() == expected
     (copy / "summary.csv").write_bytes(b"\xff\xfe not, a\ncsv")
-    assert report.write_report(copy).read_text() == text
+    assert report.write_report(copy).read_text() == expected
 
 
 def test_training_section_lists_each_model_from_its_progress_csv(results, written):

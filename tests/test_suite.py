@@ -3,6 +3,7 @@
 import unittest
 
 import dm_env
+import mujoco
 import numpy as np
 import pytest
 from dm_env import test_utils
@@ -10,6 +11,7 @@ from dm_env import test_utils
 import mjnav
 from mjnav import maps, mjcf, suite
 from mjnav.geometry import GEOMETRY
+from mjnav.maze import generate
 from mjnav.suite import nav_maze
 
 FORWARD, BACKWARD, LEFT, RIGHT = range(4)
@@ -282,17 +284,33 @@ def test_random_textures_change_per_episode_and_fixed_ones_do_not():
     fixed.close()
 
 
-def test_random_map_stage_swaps_walls_into_place():
+def test_random_map_stage_swaps_walls_into_place_and_names_the_map():
     env = make("random_goal_random_spawn_random_map", train_map_ids=[5, 6, 7, 8])
     model = env.physics.model
     ids = env.task._maze_model.cell_geoms()
+    drawn = []
     for _ in range(6):
         env.reset()
         maze = env.task.maze
         raised = model.geom_pos[ids, 2] > 0
         expected = np.array([[ch == "*" for ch in row] for row in maze.rows])
         np.testing.assert_array_equal(raised, expected)
-        assert any(maze is maps.load("09x09-training", i) for i in (5, 6, 7, 8))
+        assert env.task.map_set == "09x09-training" and env.task.map_id in (5, 6, 7, 8)
+        assert maze is maps.load("09x09-training", env.task.map_id)
+        drawn.append(env.task.map_id)
+    assert len(set(drawn)) > 1
+    env.close()
+
+
+def test_map_set_and_id_of_static_and_hand_made_maps():
+    env = make(map_set="09x09-testing", map_id=12)
+    env.reset()
+    assert (env.task.map_set, env.task.map_id) == ("09x09-testing", 12)
+    assert env.task.maze is maps.load("09x09-testing", 12)
+    env.close()
+    env = make(maze=CORRIDOR)
+    env.reset()
+    assert (env.task.map_set, env.task.map_id) == (None, None)
     env.close()
 
 
@@ -412,15 +430,46 @@ def test_invalid_actions_are_rejected(action, message):
     env.close()
 
 
-def test_unusable_gl_backend_is_named(tmp_path):
+GL_PROBE = ("import mjnav, os; from mjnav import maps; maps.load('09x09-training', 127); "
+            "print(os.environ['MUJOCO_GL']); import mjnav.suite")
+
+
+@pytest.mark.parametrize("value, env, message", [
+    ("directx", {}, "MUJOCO_GL='directx' is not a rendering backend mjnav can use; set it to one "
+                    "of egl, osmesa, glfw"),
+    ("GLFW", {}, "MUJOCO_GL=glfw needs a display but DISPLAY is unset"),  # Normalised first.
+    ("egl", {"__EGL_VENDOR_LIBRARY_FILENAMES": "/nonexistent.json"},
+     "OpenGL could not start with MUJOCO_GL='egl': Cannot initialize a headless EGL display. "
+     "(apt-get install libegl1 libegl-mesa0"),
+])
+def test_an_unusable_gl_backend_is_named_in_one_line(value, env, message, tmp_path):
     import subprocess
     import sys
 
-    result = subprocess.run([sys.executable, "-c", "import mjnav"], capture_output=True, text=True,
-                            env={"MUJOCO_GL": "directx", "PATH": "/usr/bin:/bin"})
-    assert result.returncode != 0
-    assert "MUJOCO_GL='directx' is not a rendering backend mjnav can use" in result.stderr
+    base = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "MUJOCO_GL": value, **env}
+    # Importing mjnav and reading maps needs no OpenGL; the first module that renders says why not.
+    probe = subprocess.run([sys.executable, "-c", GL_PROBE], capture_output=True, text=True,
+                           env=base)
+    assert probe.returncode == 1 and probe.stdout.strip() == value.lower()
+    assert message in probe.stderr.strip().splitlines()[-1]
+    cli_run = subprocess.run([sys.executable, "-m", "mjnav", "eval", "--agent", "random", "--task",
+                              "static_goal_static_spawn_static_map", "--maps", "127", "--out", str(tmp_path / "out")],
+                             capture_output=True, text=True, env=base)
+    assert cli_run.returncode == 1 and "Traceback" not in cli_run.stderr
+    assert cli_run.stderr.startswith(f"mjnav: error: {message}")
+    assert len(cli_run.stderr.strip().splitlines()) == 1
     assert mjnav.GL_BACKEND in ("egl", "osmesa", "glfw")
+
+
+def test_a_backend_name_with_spaces_is_normalised_for_dm_control(tmp_path):
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", GL_PROBE + "; print('loaded')"],
+                         capture_output=True, text=True,
+                         env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "MUJOCO_GL": " EGL"})
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["egl", "loaded"]
 
 
 def test_environments_sharing_one_gl_context_render_what_their_own_contexts_render():
@@ -450,3 +499,177 @@ def test_environments_sharing_one_gl_context_render_what_their_own_contexts_rend
     assert context.gl is None
     with pytest.raises(ValueError, match="gl_context must be a mjnav.render.SharedContext"):
         make(gl_context="egl")
+
+
+# ---- dm_control conventions: environment_kwargs, the control rate, the model's statistic ----
+def test_environment_kwargs_reach_control_environment_over_the_defaults():
+    default = make()
+    assert default.control_timestep() == pytest.approx(0.08) and default._n_sub_steps == 8
+    default.close()
+    env = suite.load("nav_maze", STAGES[0], {"image_size": 32},
+                     environment_kwargs={"n_sub_steps": 4, "time_limit": 0.4})
+    assert env.control_timestep() == pytest.approx(0.04)
+    steps = [env.reset()] + [env.step(FORWARD) for _ in range(10)]
+    assert [ts.last() for ts in steps].index(True) == 10   # 0.4 s of 0.04 s steps
+    env.close()
+    env = suite.load("nav_maze", STAGES[0], {"image_size": 16},
+                     environment_kwargs={"flat_observation": True})
+    spec = env.observation_spec()["observations"]
+    spec.validate(env.reset().observation["observations"])
+    assert spec.shape == (16 * 16 * 3 + 16 * 16 + 1 + 1 + 3 + 2 + 1 + 2,)
+    env.close()
+
+
+def test_control_timestep_scales_the_step_and_the_default_is_unchanged():
+    moved = {}
+    for control_timestep in (None, 0.08, 0.16):
+        env = make(maze=CORRIDOR, apple_prob=0.0, control_timestep=control_timestep)
+        env.reset()
+        env.physics.place_agent(env.task.maze.cell_center(1, 1), 0.0)
+        run(env, [FORWARD] * 8)
+        moved[control_timestep] = env.physics.agent_xy()[0] - 1.5
+        env.close()
+    assert moved[None] == moved[0.08]                       # the default is 0.08 s, bit for bit
+    assert moved[0.16] / moved[0.08] == pytest.approx(2.0, abs=0.1)
+
+
+@pytest.mark.parametrize("task_kwargs, environment_kwargs, message", [
+    ({"control_timestep": 0.025}, None, "control_timestep=0.025 s is not a whole number of 0.01 s"),
+    ({"control_timestep": 0}, None, "control_timestep must be a number of seconds in \\(0, 1.0\\]"),
+    ({"control_timestep": "fast"}, None, "control_timestep must be a number of seconds"),
+    ({}, {"n_substeps": 4}, "unknown environment_kwargs \\['n_substeps'\\]; allowed .*: control_timestep, "
+                             "flat_observation, legacy_step, n_sub_steps, time_limit"),
+    ({"control_timestep": 0.04}, {"n_sub_steps": 4}, "the control rate is set twice"),
+    ({}, ["n_sub_steps"], "environment_kwargs must be a dict"),
+])
+def test_bad_control_rate_and_environment_kwargs(task_kwargs, environment_kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        suite.load("nav_maze", STAGES[0], task_kwargs, environment_kwargs=environment_kwargs)
+
+
+@pytest.mark.parametrize("shape", [(9, 9), (7, 15)])
+def test_statistic_frames_the_whole_maze_for_free_cameras(shape):
+    rows, cols = shape
+    model = mjcf.compile_model(shape, max_apples=0).model
+    np.testing.assert_allclose(model.stat.center, (cols / 2, rows / 2, GEOMETRY.wall_height / 2))
+    assert model.stat.extent == pytest.approx(np.sqrt(rows ** 2 + cols ** 2 + 1.0))
+    # MuJoCo's default free camera looks at stat.center from 1.5 x stat.extent; at its 45 degree
+    # field of view it then sees 1.24 x extent across, the maze's diagonal with room to spare.
+    camera = mujoco.MjvCamera()
+    mujoco.mjv_defaultFreeCamera(model, camera)
+    np.testing.assert_allclose(camera.lookat, model.stat.center)
+    seen = 2 * camera.distance * np.tan(np.radians(model.vis.global_.fovy / 2))
+    assert seen > np.hypot(rows, cols)
+    # The clipping planes stay where they were in metres: 0.01 m near, far past the whole maze.
+    assert model.vis.map.znear * model.stat.extent == pytest.approx(mjcf.NEAR_PLANE)
+    assert model.vis.map.zfar * model.stat.extent == pytest.approx(2 * (rows + cols) + 11.0)
+
+
+# ---- privileged layout and top-down observations ----
+def test_layout_marks_agent_goal_and_uneaten_apples_at_their_cells():
+    env = make(maze=CORRIDOR, apple_prob=1.0, privileged_observations=["layout", "top_down"],
+               top_down_size=48)
+    ts = env.reset()
+    spec = env.observation_spec()
+    for name in ("layout", "top_down"):
+        spec[name].validate(ts.observation[name])
+    F, W, G, A, P = (nav_maze.LAYOUT_FLOOR, nav_maze.LAYOUT_WALL, nav_maze.LAYOUT_GOAL,
+                     nav_maze.LAYOUT_APPLE, nav_maze.LAYOUT_AGENT)
+    # CORRIDOR's row 1 is "*P A A G*": the agent on P (1, 1), apples on (1, 3) and (1, 5), goal (1, 7).
+    np.testing.assert_array_equal(ts.observation["layout"], [[W] * 9, [W, P, F, A, F, A, F, G, W], [W] * 9])
+    env.physics.place_agent(env.task.maze.cell_center(1, 2), 0.0)   # facing east, one cell short
+    for _ in range(20):
+        ts = env.step(FORWARD)
+        if env.task.maze.cell_at(*env.physics.agent_xy()) == (1, 4):
+            break
+    assert env.task.last_events.apples == 0 and len(env.task.apple_positions) == 1
+    np.testing.assert_array_equal(ts.observation["layout"][1], [W, F, F, F, P, A, F, G, W])
+    top = ts.observation["top_down"]
+    assert top.shape == (48, 48, 3) and top.dtype == np.uint8 and top.std() > 10
+    np.testing.assert_array_equal(top, env.task.render_top_down(env.physics, 48))
+    env.close()
+
+
+def test_privileged_observations_are_off_by_default():
+    env = make()
+    assert not {"layout", "top_down"} & set(env.observation_spec())
+    assert not {"layout", "top_down"} & set(env.reset().observation)
+    env.close()
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"privileged_observations": "layout"}, "privileged_observations must be a list of names"),
+    ({"privileged_observations": ["map"]}, "unknown privileged_observations \\['map'\\]; allowed: layout, top_down"),
+    ({"top_down_size": 32}, "top_down_size applies only with 'top_down'"),
+    ({"privileged_observations": ["top_down"], "top_down_size": 4}, "top_down_size=4 is out of range"),
+])
+def test_bad_privileged_observation_kwargs(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        suite.load("nav_maze", STAGES[0], kwargs)
+
+
+# ---- large hand-made mazes ----
+def test_a_45x45_maze_draws_every_wall_apple_goal_and_the_agent():
+    maze = generate(45, 0)
+    env = make(maze=maze, image_size=16)
+    env.reset()
+    task = env.task
+    frame = task.render_top_down(env.physics, 180)                 # 4 px per cell
+    scene = task._renderer._scene
+    drawn = {scene.geoms[i].objid for i in range(scene.ngeom)
+             if scene.geoms[i].objtype == mujoco.mjtObj.mjOBJ_GEOM}
+    mm = task._maze_model
+    walls = set(mm.cell_geoms()[maze.wall_mask].tolist())
+    apples = set(mm.apple_geoms[:len(task.apple_positions)])
+    others = {mujoco.mj_name2id(mm.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("floor", "goal", "agent")}
+    assert len(walls) == len(maze.wall_cells) == 923 and len(apples) > 200
+    assert drawn == walls | apples | others
+    assert scene.ngeom < scene.maxgeom
+    # Every wall cell's centre pixel shows a wall, not the floor's colour.
+    centres = frame[2::4, 2::4]
+    floor_colour = np.median(centres[~maze.wall_mask], axis=0)
+    assert not (centres[maze.wall_mask] == floor_colour).all(axis=-1).any()
+    env.close()
+
+
+def test_a_maze_wider_than_179_cells_builds_its_top_view():
+    """MuJoCo's compiler refuses fovy >= 180 even for orthographic cameras ("fovy too large in
+    camera 'top'"); a 3x181 corridor still gets its 181 m wide top view."""
+    corridor = "*" * 181 + "\n*P" + " " * 177 + "G*\n" + "*" * 181 + "\n"
+    env = make(maze=corridor, image_size=16, apple_prob=0.0)
+    env.reset()
+    mm = env.task._maze_model
+    assert mm.model.cam_fovy[mm.top_camera] == 181
+    frame = env.task.render_top_down(env.physics, 181)             # 1 px per cell: rows 89-91
+    floor_colour = frame[90, 90]
+    assert (frame[90, 1:180] == floor_colour).all(axis=-1).sum() >= 170   # the corridor, end to end
+    for wall_row in (89, 91):
+        assert frame[wall_row].any(axis=-1).all()                          # drawn across
+        assert not (frame[wall_row] == floor_colour).all(axis=-1).any()    # as walls
+    env.close()
+
+
+def test_an_oversize_maze_gets_a_clear_error_before_mujoco():
+    side = mjcf.MAX_MAZE_SIDE + 2
+    corridor = "*" * side + "\n*P" + " " * (side - 4) + "G*\n" + "*" * side + "\n"
+    with pytest.raises(ValueError, match=f"a 3x{side} maze is too large: mjnav compiles mazes of at most "
+                                         f"{mjcf.MAX_MAZE_SIDE} cells a side"):
+        make(maze=corridor)
+    with pytest.raises(ValueError, match=f"a {side}x5 maze is too large"):
+        mjcf.compile_model((side, 5), max_apples=0)
+
+
+def test_copying_or_pickling_an_env_is_refused_cleanly(capfd):
+    import copy
+    import pickle
+
+    env = make(map_id=127, image_size=16)
+    for attempt in (copy.deepcopy, pickle.dumps):
+        with pytest.raises(TypeError, match="owns an OpenGL context and cannot be copied or "
+                                            "pickled.*mjnav.suite.load"):
+            attempt(env)
+    import gc
+    gc.collect()
+    assert "Traceback" not in capfd.readouterr().err  # No half-copied GL context left to free.
+    assert env.reset().observation["rgb"].shape == (16, 16, 3)  # The original still works.
+    env.close()

@@ -6,10 +6,13 @@ Domain ``nav_maze`` has one task per stage of the paper::
     random_goal_static_spawn_static_map   random_goal_random_spawn_static_map
     random_goal_random_spawn_random_map
 
-``task_kwargs`` (all optional): ``map_set``, ``map_id``, ``train_map_ids``, ``random`` (seed),
-``apple_prob``, ``random_textures``, ``image_size``, ``episode_steps``, ``goal_cell``,
+``task_kwargs`` (all optional): ``map_set``, ``map_id``, ``train_map_ids``, ``maze``, ``random``
+(seed), ``apple_prob``, ``random_textures``, ``image_size``, ``episode_steps``, ``goal_cell``,
 ``spawn_cell``, ``action_set``, ``gl_context`` (a :class:`mjnav.render.SharedContext` for
-environments stepped together); see :func:`mjnav.suite.nav_maze.build_environment`.
+environments stepped together), ``control_timestep``, ``privileged_observations``,
+``top_down_size``; see :func:`mjnav.suite.nav_maze.build_environment`.  ``environment_kwargs``
+go to ``dm_control.rl.control.Environment`` (``time_limit``, ``n_sub_steps``, ...), overriding
+mjnav's defaults, as dm_control's suite passes them.
 """
 
 from __future__ import annotations
@@ -31,8 +34,9 @@ def load(domain_name: str, task_name: str, task_kwargs=None, environment_kwargs=
          visualize_reward: bool = False):
     """Returns a ``dm_env.Environment`` for ``(domain_name, task_name)``, as dm_control.suite does.
 
-    ``visualize_reward`` is accepted for signature compatibility with dm_control; nav_maze has
-    no reward-coloured geoms, so it changes nothing.
+    ``environment_kwargs`` reach ``control.Environment`` over mjnav's defaults (an unknown key is
+    a ValueError naming the allowed ones).  ``visualize_reward`` is accepted for signature
+    compatibility with dm_control; nav_maze has no reward-coloured geoms, so it changes nothing.
     """
     if domain_name not in _DOMAINS:
         raise ValueError(f"unknown domain {domain_name!r}; domains: {', '.join(_DOMAINS)}")

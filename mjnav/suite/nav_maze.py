@@ -17,18 +17,40 @@ Goals and apples are checked once per control step.
 Observations: ``rgb`` and ``depth`` from the egocentric camera, ``prev_action`` (-1 at the first
 step), ``prev_reward`` and egocentric ``velocity`` (forward, leftward, yaw rate).  ``position``,
 ``yaw`` and ``goal_position`` are privileged: for labels, metrics and baselines, not for a policy.
+``privileged_observations`` adds two more privileged views, both off by default:
+
+* ``layout``: the maze as a (rows, cols) uint8 grid indexed like the text, ``[row, col]`` with
+  row 0 at the top: :data:`LAYOUT_FLOOR` 0, :data:`LAYOUT_WALL` 1, :data:`LAYOUT_GOAL` 2 (this
+  episode's goal), :data:`LAYOUT_APPLE` 3 (an apple not yet eaten), :data:`LAYOUT_AGENT` 4 (the
+  agent's cell, drawn over whatever lies there);
+* ``top_down``: a (``top_down_size``, ``top_down_size``, 3) uint8 view from the top camera, the
+  frame of :meth:`NavMaze.render_top_down` (walls, goal, apples and the agent).
+
+The control rate is 0.08 s per agent step (``GEOMETRY.n_sub_steps`` physics steps of 0.01 s);
+``control_timestep`` changes it, keeping the speeds in m/s and rad/s, so a step moves and turns
+further or less far.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 
 import numpy as np
-from dm_control import mujoco as dm_mujoco
-from dm_control.mujoco import wrapper
-from dm_control.rl import control
-from dm_control.suite import base
 from dm_env import specs
+
+from mjnav._gl import backend_failed, require_backend
+
+require_backend()  # dm_control reads MUJOCO_GL when imported; a bad value is named here first.
+try:  # dm_control opens a headless display when imported ("Cannot initialize ... EGL display").
+    from dm_control import mujoco as dm_mujoco
+    from dm_control.mujoco import wrapper
+    from dm_control.rl import control
+    from dm_control.suite import base
+except ModuleNotFoundError:
+    raise
+except ImportError as exc:
+    raise backend_failed(exc) from exc
 
 from mjnav import maps, mjcf, textures
 from mjnav.checks import check_int
@@ -39,7 +61,16 @@ from mjnav.render import Renderer, SharedContext
 DEFAULT_MAP_SET = "09x09-training"
 DEFAULT_MAP_ID = 127  # The first of the paper's ten static-map maps.
 TOP_DOWN_SIZE = 256  # Default side of top-down frames for videos.
+TOP_DOWN_OBSERVATION_SIZE = 64  # Default side of the privileged ``top_down`` observation.
 MIN_IMAGE_SIZE, MAX_IMAGE_SIZE = 8, 1024
+MAX_CONTROL_TIMESTEP = 1.0  # Seconds; at 2.2 m/s a step of 1 s already crosses two cells.
+
+# Cell codes of the privileged ``layout`` observation.
+LAYOUT_FLOOR, LAYOUT_WALL, LAYOUT_GOAL, LAYOUT_APPLE, LAYOUT_AGENT = range(5)
+PRIVILEGED_OBSERVATIONS = ("layout", "top_down")
+# The keyword arguments of dm_control's control.Environment that environment_kwargs may set.
+ENVIRONMENT_KWARGS = tuple(sorted(set(inspect.signature(control.Environment.__init__).parameters)
+                                  - {"self", "physics", "task"}))
 
 GOAL_REWARD = 10.0
 APPLE_REWARD = 1.0
@@ -133,14 +164,23 @@ class NavMaze(base.Task):
     """A navigation stage on a text maze: find the goal, respawn, find it again."""
 
     def __init__(self, stage: Stage, maze_model: mjcf.MazeModel, renderer: Renderer, first_maze: Maze,
-                 map_set: str, map_ids: list[int], action_set: str, apple_prob: float,
+                 map_set: str | None, map_ids: list[int], action_set: str, apple_prob: float,
                  random_textures: bool, image_size: int, episode_steps: int,
-                 goal_cell: Cell | None, spawn_cell: Cell | None, random=None):
-        """Use :func:`build_environment`, which validates the arguments first."""
+                 goal_cell: Cell | None, spawn_cell: Cell | None,
+                 privileged_observations: tuple[str, ...], top_down_size: int, random=None):
+        """Use :func:`build_environment`, which validates the arguments first.
+
+        ``map_set`` is None for a hand-made maze; then ``map_ids`` is empty and ``map_id`` None.
+        """
         super().__init__(random=random)
         self.stage = stage
         self.map_set = map_set
         self.map_ids = map_ids
+        # The map of the current episode: the one map of a static-map stage, the draw of the
+        # random-map stage (updated by each reset), None for a hand-made maze.
+        self.map_id: int | None = map_ids[0] if map_ids else None
+        self.privileged_observations = privileged_observations
+        self._top_down_size = top_down_size
         self.action_names = tuple(ACTION_SETS[action_set])
         self._action_table = np.array(list(ACTION_SETS[action_set].values()))
         self._speeds = np.array([GEOMETRY.forward_speed, GEOMETRY.strafe_speed, GEOMETRY.turn_speed])
@@ -162,7 +202,8 @@ class NavMaze(base.Task):
         """Draws this episode's map, goal, spawn, apples and wall textures, and spawns the agent."""
         rng = self.random
         if not self.stage.static_map:
-            self.maze = maps.load(self.map_set, self.map_ids[rng.randint(len(self.map_ids))])
+            self.map_id = self.map_ids[rng.randint(len(self.map_ids))]
+            self.maze = maps.load(self.map_set, self.map_id)
         maze = self.maze
         mjcf.place_maze(self._maze_model, maze, self._region_textures(maze))
         static_spawn = self._spawn_cell_override or maze.spawn_cells[0]
@@ -176,7 +217,8 @@ class NavMaze(base.Task):
         n_apples = min(int(np.floor(self._apple_prob * len(candidates) + 0.5)),
                        len(self._maze_model.apple_geoms))
         chosen = rng.choice(len(candidates), size=n_apples, replace=False) if n_apples else []
-        self._apple_xy = np.array([maze.cell_center(*candidates[i]) for i in chosen]).reshape(-1, 2)
+        self._apple_cells = [candidates[i] for i in chosen]
+        self._apple_xy = np.array([maze.cell_center(*cell) for cell in self._apple_cells]).reshape(-1, 2)
         self._apple_active = np.ones(len(self._apple_xy), dtype=bool)
         self._goal_xy = np.array(maze.cell_center(*self.goal_cell))
         mjcf.place_goal_and_apples(self._maze_model, tuple(self._goal_xy), list(map(tuple, self._apple_xy)))
@@ -223,7 +265,18 @@ class NavMaze(base.Task):
             "position": specs.Array((2,), np.float32, name="position"),
             "yaw": specs.Array((), np.float32, name="yaw"),
             "goal_position": specs.Array((2,), np.float32, name="goal_position"),
+            **self._privileged_specs(),
         }
+
+    def _privileged_specs(self) -> dict[str, specs.Array]:
+        out = {}
+        if "layout" in self.privileged_observations:
+            out["layout"] = specs.BoundedArray(self._maze_model.shape, np.uint8, LAYOUT_FLOOR,
+                                               LAYOUT_AGENT, name="layout")
+        if "top_down" in self.privileged_observations:
+            n = self._top_down_size
+            out["top_down"] = specs.BoundedArray((n, n, 3), np.uint8, 0, 255, name="top_down")
+        return out
 
     # ---- stepping ----
     def before_step(self, action, physics: Physics) -> None:
@@ -286,7 +339,26 @@ class NavMaze(base.Task):
             "position": physics.agent_xy().astype(np.float32),
             "yaw": np.float32(physics.agent_yaw()),
             "goal_position": self._goal_xy.astype(np.float32),
+            **self._privileged_observation(physics),
         }
+
+    def _privileged_observation(self, physics: Physics) -> dict[str, np.ndarray]:
+        out = {}
+        if "layout" in self.privileged_observations:
+            out["layout"] = self.layout(physics)
+        if "top_down" in self.privileged_observations:
+            out["top_down"] = self.render_top_down(physics, self._top_down_size)
+        return out
+
+    def layout(self, physics: Physics) -> np.ndarray:
+        """The maze now as a (rows, cols) uint8 grid of the ``LAYOUT_*`` codes (module docstring)."""
+        grid = np.where(self.maze.wall_mask, LAYOUT_WALL, LAYOUT_FLOOR).astype(np.uint8)
+        for cell, active in zip(self._apple_cells, self._apple_active):
+            if active:
+                grid[cell] = LAYOUT_APPLE
+        grid[self.goal_cell] = LAYOUT_GOAL
+        grid[self.maze.cell_at(*physics.agent_xy())] = LAYOUT_AGENT
+        return grid
 
     @property
     def goal_xy(self) -> np.ndarray:
@@ -320,6 +392,19 @@ class Environment(control.Environment):
         """Steps the episode (see ``dm_env.Environment``); RuntimeError once closed."""
         self._check_open()
         return super().step(action)
+
+    def observation_spec(self):
+        """The task's observation specs; with ``flat_observation``, the one flat array's spec.
+
+        dm_control infers a flat spec only for tasks without ``observation_spec``; nav_maze has
+        one, so the flat spec is derived here from a value of each spec, flattened as
+        ``control.flatten_observation`` flattens the observations.
+        """
+        spec = self.task.observation_spec(self.physics)
+        if not self._flat_observation:
+            return spec
+        flat = control.flatten_observation({k: s.generate_value() for k, s in spec.items()})
+        return {k: specs.Array(v.shape, v.dtype, name=k) for k, v in flat.items()}
 
     def _check_open(self) -> None:
         if self._closed:
@@ -355,15 +440,27 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
                       random_textures: bool = True, image_size: int = 84, episode_steps: int = 1200,
                       goal_cell: Cell | None = None, spawn_cell: Cell | None = None,
                       action_set: str = "paper4", gl_context: SharedContext | None = None,
-                      environment_kwargs=None) -> Environment:
+                      control_timestep: float | None = None, privileged_observations=(),
+                      top_down_size: int | None = None, environment_kwargs=None) -> Environment:
     """Validates every argument, then compiles the model and builds the environment.
 
     ``map_id`` picks the map of the static-map stages; ``train_map_ids`` (default: the whole map
     set) is the pool that the random-map stage draws a map from each episode.  ``maze`` (a
-    :class:`~mjnav.maze.Maze` or its entity text) replaces the map set on static-map stages, for
-    hand-made mazes.  ``goal_cell`` and ``spawn_cell`` override the map's ``G`` / ``P`` on stages
-    where they are static.  ``gl_context`` (a :class:`~mjnav.render.SharedContext`) lets
-    environments stepped by one thread share one GL context, as a training worker's batch does.
+    :class:`~mjnav.maze.Maze` or its entity text, at most ``mjcf.MAX_MAZE_SIDE`` cells a side)
+    replaces the map set on static-map stages, for hand-made mazes.  ``goal_cell`` and
+    ``spawn_cell`` override the map's ``G`` / ``P`` on stages where they are static.
+    ``gl_context`` (a :class:`~mjnav.render.SharedContext`) lets environments stepped by one
+    thread share one GL context, as a training worker's batch does.
+
+    ``control_timestep`` is the agent step in seconds, a whole number of 0.01 s physics steps
+    (default 0.08 s).  ``privileged_observations`` names extra observations from
+    :data:`PRIVILEGED_OBSERVATIONS` (``"layout"``, ``"top_down"``; see the module docstring), and
+    ``top_down_size`` the side of ``top_down`` (default :data:`TOP_DOWN_OBSERVATION_SIZE`).
+
+    ``environment_kwargs`` go to ``dm_control.rl.control.Environment`` as in dm_control's suite
+    (``time_limit``, ``n_sub_steps``, ``control_timestep``, ``flat_observation``,
+    ``legacy_step``), overriding mjnav's defaults; a control rate there replaces the default one,
+    and setting one both there and with the task's ``control_timestep`` is refused.
     """
     if stage_name not in STAGES:
         raise ValueError(f"unknown nav_maze task {stage_name!r}; tasks: {', '.join(STAGES)}")
@@ -382,6 +479,15 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
         raise ValueError(f"random must be None, a seed (an int >= 0) or a numpy RandomState, got {random!r}")
     image_size = check_int("image_size", image_size, MIN_IMAGE_SIZE, MAX_IMAGE_SIZE)
     episode_steps = check_int("episode_steps", episode_steps, 1, 10**7)
+    if gl_context is not None and not isinstance(gl_context, SharedContext):
+        raise ValueError(f"gl_context must be a mjnav.render.SharedContext, got {type(gl_context).__name__}")
+    privileged_observations = _check_privileged(privileged_observations)
+    if top_down_size is None:
+        top_down_size = TOP_DOWN_OBSERVATION_SIZE
+    elif "top_down" not in privileged_observations:
+        raise ValueError("top_down_size applies only with 'top_down' in privileged_observations")
+    top_down_size = check_int("top_down_size", top_down_size, MIN_IMAGE_SIZE, MAX_IMAGE_SIZE)
+    env_kwargs = _environment_kwargs(environment_kwargs, control_timestep)
     if stage.static_map:
         if train_map_ids is not None:
             raise ValueError(f"train_map_ids applies to the random-map stage only, not {stage_name!r}")
@@ -390,7 +496,7 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
             first = maps.load(map_set, map_ids[0])
         else:
             first = maze if isinstance(maze, Maze) else Maze.from_text(maze)
-            map_ids = []
+            map_set, map_ids = None, []
     else:
         if maze is not None:
             raise ValueError(f"maze applies to static-map stages only, not {stage_name!r}; "
@@ -421,9 +527,56 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
     max_apples = int(np.floor(apple_prob * (rows - 2) * (cols - 2) + 0.5))
     maze_model = mjcf.compile_model(first.shape, max_apples)
     physics = Physics.from_model(wrapper.MjModel(maze_model.model))
-    if gl_context is not None and not isinstance(gl_context, SharedContext):
-        raise ValueError(f"gl_context must be a mjnav.render.SharedContext, got {type(gl_context).__name__}")
     renderer = Renderer(maze_model.model, context=gl_context)
     task = NavMaze(stage, maze_model, renderer, first, map_set, map_ids, action_set, apple_prob,
-                   random_textures, image_size, episode_steps, goal_cell, spawn_cell, random=random)
-    return Environment(physics, task, n_sub_steps=GEOMETRY.n_sub_steps, **(environment_kwargs or {}))
+                   random_textures, image_size, episode_steps, goal_cell, spawn_cell,
+                   privileged_observations, top_down_size, random=random)
+    return Environment(physics, task, **env_kwargs)
+
+
+def _check_privileged(names) -> tuple[str, ...]:
+    """``privileged_observations`` as a tuple in :data:`PRIVILEGED_OBSERVATIONS` order."""
+    if isinstance(names, (str, bytes)) or not hasattr(names, "__iter__"):
+        raise ValueError(f"privileged_observations must be a list of names from "
+                         f"{PRIVILEGED_OBSERVATIONS}, got {names!r}")
+    names = list(names)
+    unknown = [n for n in names if n not in PRIVILEGED_OBSERVATIONS]
+    if unknown:
+        raise ValueError(f"unknown privileged_observations {unknown}; allowed: "
+                         f"{', '.join(PRIVILEGED_OBSERVATIONS)}")
+    return tuple(n for n in PRIVILEGED_OBSERVATIONS if n in names)
+
+
+def _environment_kwargs(environment_kwargs, control_timestep) -> dict:
+    """The keyword arguments of ``control.Environment``: mjnav's control rate, then the user's."""
+    if environment_kwargs is None:
+        environment_kwargs = {}
+    if not isinstance(environment_kwargs, dict):
+        raise ValueError(f"environment_kwargs must be a dict, got {type(environment_kwargs).__name__}")
+    unknown = sorted(set(environment_kwargs) - set(ENVIRONMENT_KWARGS))
+    if unknown:
+        raise ValueError(f"unknown environment_kwargs {unknown}; allowed (dm_control's "
+                         f"control.Environment): {', '.join(ENVIRONMENT_KWARGS)}")
+    rate_keys = sorted({"n_sub_steps", "control_timestep"} & set(environment_kwargs))
+    if rate_keys and control_timestep is not None:
+        raise ValueError(f"the control rate is set twice: task kwarg control_timestep and "
+                         f"environment_kwargs {rate_keys}; give one")
+    defaults = {} if rate_keys else {"n_sub_steps": _n_sub_steps(control_timestep)}
+    return {**defaults, **environment_kwargs}
+
+
+def _n_sub_steps(control_timestep) -> int:
+    """Physics steps per agent step for ``control_timestep`` seconds (None: the default 0.08 s)."""
+    if control_timestep is None:
+        return GEOMETRY.n_sub_steps
+    dt = GEOMETRY.physics_timestep
+    if isinstance(control_timestep, (bool, np.bool_)) or \
+            not isinstance(control_timestep, (int, float, np.integer, np.floating)) or \
+            not 0 < control_timestep <= MAX_CONTROL_TIMESTEP:
+        raise ValueError(f"control_timestep must be a number of seconds in (0, {MAX_CONTROL_TIMESTEP}], "
+                         f"got {control_timestep!r}")
+    n = round(float(control_timestep) / dt)
+    if n < 1 or abs(n * dt - control_timestep) > 1e-9:
+        raise ValueError(f"control_timestep={control_timestep} s is not a whole number of {dt} s "
+                         f"physics steps; use e.g. {GEOMETRY.control_timestep} (the default)")
+    return n
