@@ -481,6 +481,7 @@ def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], 
     checkpoint = _checkpoint_of(agent)
     if checkpoint is not None:
         config["agent_sha256"] = file_sha256(checkpoint)
+    _try_first_map(agent, task, map_set, map_ids[0], task_kwargs, seed)
     out = Path(out_dir)
     with DirectoryLock(out, f"evaluate {config['agent']}"):
         _check_resumable(out, config)
@@ -499,6 +500,21 @@ def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], 
         rows = summarize_records(records)
         _write_summary(out / SUMMARY_FILE, rows)
     return rows
+
+
+def _try_first_map(agent: AgentSpec, task: str, map_set: str, map_id: int, task_kwargs: dict,
+                   seed: int) -> None:
+    """Builds the first map's environment (and a named agent on it) here, so that a task
+    argument the environment refuses (``goal_cell`` on a wall, ``image_size`` out of range, a
+    checkpoint for another image size) is reported before any directory or worker exists.
+    A factory is not built: it may have side effects of its own."""
+    job = _Job(agent, agent_label(agent), task, map_set, task_kwargs, seed)
+    try:
+        env = job.env_for(map_id)
+        if isinstance(agent, str):
+            _agent_factory(agent)(env, 0)
+    finally:
+        job.close()
 
 
 def _checkpoint_of(agent: AgentSpec) -> str | None:

@@ -335,16 +335,18 @@ def test_read_records_drops_a_torn_last_line(tmp_path):
     (dict(task="no_such_task"), "unknown nav_maze task"),
     (dict(task_kwargs={"map_id": 3}), r"task_kwargs \['map_id'\] are set by evaluate"),
     (dict(task_kwargs={"colour": 3}), r"unknown task_kwargs \['colour'\]"),
+    (dict(task_kwargs={"image_size": 0}), r"image_size=0 is out of range; allowed 8\.\.1024"),
+    (dict(task_kwargs={"apple_prob": 2}), r"apple_prob must be a number in \[0, 1\], got 2"),
+    (dict(task=STATIC, task_kwargs={"goal_cell": (0, 0)}), r"goal_cell=\(0, 0\) is not an open cell"),
 ])
 def test_bad_input_is_refused_before_anything_starts(tmp_path, kwargs, match):
     args = dict(agent="random", task=RANDOM_GOAL, map_set="09x09-training", map_ids=[127],
                 episodes=2, out_dir=tmp_path / "out", workers=2, task_kwargs=SMALL,
                 progress=False)
-    start = time.monotonic()
     with pytest.raises(ValueError, match=match):
         evaluate(**{**args, **kwargs})
-    assert time.monotonic() - start < 2  # No worker process was started.
-    assert not (tmp_path / "out").exists()
+    assert not _pool_workers()  # No worker process was started,
+    assert not (tmp_path / "out").exists()  # nor the results directory made.
 
 
 def test_an_out_dir_with_another_configuration_is_refused(corridor):
