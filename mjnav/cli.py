@@ -496,7 +496,48 @@ def run_report(args: argparse.Namespace) -> int:
     return 0
 
 
-SUBCOMMANDS: tuple[Callable, ...] = (add_video, add_eval, add_train, add_suite, add_report)
+def add_play(subparsers) -> None:
+    """``mjnav play``: drive the agent with the keyboard in a window (needs a display)."""
+    from mjnav import play
+
+    p = subparsers.add_parser(
+        "play", help="drive the agent yourself in a window (needs a display)",
+        description="Opens a window with the egocentric view beside the top-down map and steps "
+                    "the environment from the keyboard: one step per frame while a movement key "
+                    "is held (a tap is one step).  W/Up forward, S/Down backward, A/Left and "
+                    "D/Right turn, R new episode, Esc/Q quit.  Needs a display: a desktop, or "
+                    "xvfb-run.")
+    add_env_arguments(p)
+    g = p.add_argument_group("window")
+    g.add_argument("--size", type=int, default=play.DEFAULT_SIZE,
+                   help="height of each view in pixels; the window is 2*size wide (default: %(default)s)")
+    g.add_argument("--fps", type=float, default=None,
+                   help="frames, and steps while a key is held, per second (default: real time, "
+                        "12.5 at the 0.08 s control step)")
+    g.add_argument("--script", default=None, help=argparse.SUPPRESS)  # Scripted keys: see mjnav.play.
+    p.set_defaults(run=run_play)
+
+
+def run_play(args: argparse.Namespace) -> int:
+    """Runs the ``mjnav play`` window until it is closed and prints what was played."""
+    from mjnav import play
+
+    play.check_window()  # Fail before building the environment.
+    keys = play.parse_script(args.script) if args.script is not None else None
+    env = build_env(args)
+    try:
+        print(play.key_help(env.task.action_names), flush=True)
+        s = play.play(env, keys=keys, size=args.size, fps=args.fps)
+    finally:
+        env.close()
+    print(f"played {s['steps']} steps in {s['episodes']} episode(s): reward {s['total_reward']:.1f}, "
+          f"{s['goals']} goal(s), {s['apples']} apple(s); the last episode at step "
+          f"{s['episode_steps']}, reward {s['episode_reward']:.1f}")
+    return 0
+
+
+SUBCOMMANDS: tuple[Callable, ...] = (add_video, add_eval, add_train, add_suite, add_report,
+                                      add_play)
 
 
 def build_parser() -> argparse.ArgumentParser:
