@@ -1,4 +1,4 @@
-"""The paper's map set (Dhiman et al. 2018), shipped under ``mjnav/assets/maps`` (CC BY 4.0).
+"""The paper's map set (Dhiman et al. 2018), shipped under ``assets/maps`` (the package ``mjnav.assets``) (CC BY 4.0).
 
 Map sets are named after their files: ``"09x09-training"`` (ids 1-1000), ``"09x09-testing"``
 (ids 1-200), ``"09x09-planning"`` (ids 1-10), the other sizes ``"05x05-training"`` ..
@@ -18,7 +18,7 @@ PAPER_MAPS = (127, 169, 246, 336, 445, 589, 691, 828, 844, 956)
 # The paper's planning maps (ids in 09x09-planning); a ``goal_cell`` puts the goal on a branch.
 PLANNING_MAPS = {"square": 2, "goal": 6, "wrench": 4}
 
-_MAP_DIR = resources.files("mjnav") / "assets" / "maps"
+_MAP_DIR = resources.files("mjnav.assets") / "maps"
 MAX_ID_RANGE = 100_000  # parse_ids refuses larger ranges before building them.
 
 

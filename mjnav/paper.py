@@ -10,4 +10,4 @@ from importlib import resources
 @functools.lru_cache(maxsize=None)
 def results() -> dict:
     """The paper's result tables: ``stages``, ``unseen_maps``, ``planning_maps`` and ``source``."""
-    return json.loads((resources.files("mjnav") / "assets" / "paper_results.json").read_text())
+    return json.loads((resources.files("mjnav.assets") / "paper_results.json").read_text())

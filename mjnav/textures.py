@@ -1,4 +1,4 @@
-"""The pool of small wall textures shipped in ``mjnav/assets/textures``.
+"""The pool of small wall textures shipped in ``assets/textures`` (the package ``mjnav.assets``).
 
 DeepMind Lab paints each texture region of a maze with one of a pool of wall textures.  Ours are
 32x32 procedural patterns (bricks, stripes, checks, dots, noise) in distinct colours: small, so
@@ -18,7 +18,7 @@ import numpy as np
 
 TEXTURE_SIZE = 32
 POOL_SIZE = 16
-_TEXTURE_DIR = resources.files("mjnav") / "assets" / "textures"
+_TEXTURE_DIR = resources.files("mjnav.assets") / "textures"
 
 _PALETTE = np.array([
     (178, 34, 34), (70, 130, 180), (218, 165, 32), (46, 139, 87), (123, 104, 238), (205, 133, 63),

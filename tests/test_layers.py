@@ -20,7 +20,7 @@ def _lint(package_parent: Path, config: Path) -> subprocess.CompletedProcess:
 
 def _lint_copy(tmp_path: Path, edit=None) -> subprocess.CompletedProcess:
     copy = tmp_path / "src"
-    shutil.copytree(ROOT / "mjnav", copy / "mjnav", ignore=shutil.ignore_patterns("assets", "__pycache__"))
+    shutil.copytree(ROOT / "mjnav", copy / "mjnav", ignore=shutil.ignore_patterns("__pycache__"))
     if edit is not None:
         edit(copy / "mjnav")
     return _lint(copy, ROOT / "pyproject.toml")

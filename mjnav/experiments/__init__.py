@@ -21,7 +21,7 @@ or ``mjnav suite --preset smoke --out results/smoke [--backend ray]``.
      themselves are :mod:`mjnav.attention`'s job, this module records the checkpoints in
      ``attention.json``.
 
-   The shipped presets live in ``mjnav/presets`` (``smoke``: minutes on 2 cores; ``paper``: the
+   The shipped presets live in ``assets/presets`` (``smoke``: minutes on 2 cores; ``paper``: the
    paper's budgets); copy one and edit it.
 
 2. **Grid** (:func:`expand`): a list of :class:`Trial`.  A trial is an optional

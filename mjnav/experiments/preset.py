@@ -425,8 +425,8 @@ def parse_preset(text: str, name: str = "<preset>") -> Preset:
 
 
 def shipped_presets() -> tuple[str, ...]:
-    """Names of the presets that ship in ``mjnav/presets``."""
-    folder = resources.files("mjnav") / "presets"
+    """Names of the presets that ship in ``assets/presets``."""
+    folder = resources.files("mjnav.assets") / "presets"
     return tuple(sorted(p.name.removesuffix(".toml") for p in folder.iterdir()
                         if p.name.endswith(".toml")))
 
@@ -435,7 +435,7 @@ def load_preset(name_or_path) -> Preset:
     """A shipped preset by name (``"smoke"``, ``"paper"``) or a preset TOML file by path."""
     text_arg = os.fspath(name_or_path)
     if text_arg in shipped_presets():
-        path = resources.files("mjnav") / "presets" / f"{text_arg}.toml"
+        path = resources.files("mjnav.assets") / "presets" / f"{text_arg}.toml"
         return parse_preset(path.read_text(encoding="utf-8"), name=text_arg)
     path = Path(text_arg)
     if not path.is_file():

@@ -1,1 +1,0 @@
-"""Experiment-suite presets (TOML files) for :mod:`mjnav.experiments`; ``mjnav suite --preset NAME``."""
