@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mjnav import evaluate, maps, paper
+from mjnav import evaluate, paper
+from mjnav.world import maps
 from mjnav.suite import nav_maze
 
 AGENTS = ("random", "wall_follower", "explorer", "oracle")

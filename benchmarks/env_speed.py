@@ -102,7 +102,7 @@ def part_ceiling(image_size: int, steps: int) -> dict:
     import mujoco
 
     import mjnav.suite
-    from mjnav.geometry import GEOMETRY
+    from mjnav.world.geometry import GEOMETRY
 
     env = mjnav.suite.load("nav_maze", "static_goal_static_spawn_static_map",
                            {"random": 0, "image_size": image_size})

@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
-from mjnav import maps
+from mjnav.world import maps
 
 PROG = "mjnav"
 EXIT_USAGE = 2

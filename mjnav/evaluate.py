@@ -72,7 +72,8 @@ from typing import Callable, Iterable, Sequence, Union
 
 import numpy as np
 
-from mjnav import maps, metrics
+from mjnav import metrics
+from mjnav.world import maps
 from mjnav.files import DirectoryLock, atomic_write, atomic_write_text, file_sha256
 from mjnav.processes import exit_with_parent
 
@@ -462,7 +463,7 @@ def _check(agent, task, map_set, map_ids, episodes, seed, workers, task_kwargs) 
 
 def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], episodes: int,
              out_dir, seed: int = 0, workers: int = 1, task_kwargs: dict | None = None,
-             progress: bool = True) -> list[dict]:
+             progress: bool = True, restart_if_agent_changed: bool = False) -> list[dict]:
     """Runs ``episodes`` episodes of ``agent`` on each map of ``map_ids``; returns the summary rows.
 
     ``agent`` is a name from :data:`mjnav.agents.registry.AGENTS` or a factory
@@ -471,8 +472,10 @@ def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], 
     ``image_size``, ``episode_steps``, ``apple_prob``; not map_set, map_id, train_map_ids or
     random, which this function sets).  ``out_dir`` receives ``config.json``, ``episodes.jsonl``
     and ``summary.csv``; a rerun with the same configuration resumes, one with another
-    configuration raises ValueError.  ``progress`` shows a tqdm bar over episodes.  See the
-    module docstring for seeding, file formats and metric definitions.
+    configuration raises ValueError, and so does one of a checkpoint whose content changed,
+    unless ``restart_if_agent_changed`` (the trainer's own evaluation of its latest checkpoint),
+    which evaluates the new checkpoint from scratch.  ``progress`` shows a tqdm bar over
+    episodes.  See the module docstring for seeding, file formats and metric definitions.
     """
     map_ids, task_kwargs = _check(agent, task, map_set, map_ids, episodes, seed, workers,
                                   task_kwargs)
@@ -484,7 +487,7 @@ def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], 
     _try_first_map(agent, task, map_set, map_ids[0], task_kwargs, seed)
     out = Path(out_dir)
     with DirectoryLock(out, f"evaluate {config['agent']}"):
-        _check_resumable(out, config)
+        _check_resumable(out, config, restart_if_agent_changed)
         records = [r for r in read_records(out / EPISODES_FILE, repair=True)
                    if r.get("map_id") in map_ids and 0 <= r.get("episode", -1) < episodes]
         done = {(r["map_id"], r["episode"]) for r in records}
@@ -529,8 +532,12 @@ def _checkpoint_of(agent: AgentSpec) -> str | None:
     return None
 
 
-def _check_resumable(out: Path, config: dict) -> None:
-    """Raises ValueError unless ``out`` is empty or holds an evaluation of exactly ``config``."""
+def _check_resumable(out: Path, config: dict, restart_if_agent_changed: bool = False) -> None:
+    """Raises ValueError unless ``out`` is empty or holds an evaluation of exactly ``config``.
+
+    With ``restart_if_agent_changed``, an evaluation of a checkpoint whose content changed is
+    deleted instead (none of it is of the new model), so the new one is evaluated from scratch.
+    """
     config_path = out / CONFIG_FILE
     if config_path.exists():
         try:
@@ -540,6 +547,10 @@ def _check_resumable(out: Path, config: dict) -> None:
         differ = [k for k in sorted(set(existing) | set(config)) if existing.get(k) != config.get(k)]
         if differ and not read_records(out / EPISODES_FILE):
             return  # A run that stopped before its first episode: nothing to mix with.
+        if "agent_sha256" in differ and restart_if_agent_changed:
+            for name in (EPISODES_FILE, SUMMARY_FILE, CONFIG_FILE, SNAPSHOT_FILE):
+                (out / name).unlink(missing_ok=True)
+            return
         if "agent_sha256" in differ:
             raise ValueError(
                 f"{out} holds an evaluation of {config['agent']} as it was before it changed "

@@ -29,8 +29,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from mjnav.geometry import GEOMETRY
-from mjnav.maze import Cell, Maze
+from mjnav.world.geometry import GEOMETRY
+from mjnav.world.maze import Cell, Maze
 
 # ---- validation helpers ----
 

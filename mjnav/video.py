@@ -24,7 +24,7 @@ import numpy as np
 
 from mjnav.agents.base import Agent
 from mjnav.checks import check_int
-from mjnav.geometry import GEOMETRY
+from mjnav.world.geometry import GEOMETRY
 from mjnav.suite import nav_maze
 
 FORMATS = (".mp4", ".gif")
@@ -54,7 +54,7 @@ def check_out_path(out_path) -> str:
 def world_to_pixel(xy, extent: tuple[float, float], size: int) -> np.ndarray:
     """Maps world (x, y) in metres to continuous (col, row) pixel coordinates of the top-down view.
 
-    ``extent`` is the maze's (width, height) in metres (:attr:`mjnav.maze.Maze.extent`); pixel
+    ``extent`` is the maze's (width, height) in metres (:attr:`mjnav.world.maze.Maze.extent`); pixel
     (row, col) covers [col, col + 1) x [row, row + 1), so its index is ``floor`` of the result.
     Works on one point (2,) or many (n, 2).
     """

@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from mjnav import metrics, suite
-from mjnav.maze import Maze
+from mjnav.world.maze import Maze
 from mjnav.agents import registry, steering
 from mjnav.agents.explorer import ExplorerAgent, OccupancyGrid
 from mjnav.agents.oracle import OracleAgent, open_grid

@@ -14,7 +14,8 @@ import time
 import numpy as np
 import pytest
 
-from mjnav import cli, maps, metrics
+from mjnav import cli, metrics
+from mjnav.world import maps
 from mjnav.evaluate import (CONFIG_FILE, EPISODES_FILE, POOL_RESTARTS, SNAPSHOT_FILE,
                             SUMMARY_COLUMNS, SUMMARY_FILE, evaluate, read_records,
                             summarize_records)
@@ -310,6 +311,11 @@ def test_a_changed_checkpoint_is_not_mixed_into_a_resumed_evaluation(tmp_path):
     assert _lines(out) == before
     rows = evaluate(str(ckpt), episodes=3, out_dir=tmp_path / "eval_new", **args)
     assert rows[0]["episodes"] == 3
+    # The trainer's own evaluation starts over on its new checkpoint instead.
+    rows = evaluate(str(ckpt), episodes=3, out_dir=out, restart_if_agent_changed=True, **args)
+    assert rows[0]["episodes"] == 3 and len(_lines(out)) == 3
+    assert json.loads((out / CONFIG_FILE).read_text())["agent_sha256"] == file_sha256(ckpt)
+    assert file_sha256(out / SNAPSHOT_FILE) == file_sha256(ckpt)
 
 
 def test_read_records_drops_a_torn_last_line(tmp_path):

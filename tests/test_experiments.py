@@ -12,7 +12,8 @@ import shutil
 
 import pytest
 
-from mjnav import cli, experiments, maps
+from mjnav import cli, experiments
+from mjnav.world import maps
 from mjnav.backends import LocalBackend
 from mjnav.experiments import (LEARNER, RANDOM_MAP_STAGE, STAGES, expand, load_preset,
                                parse_preset, run_suite)

@@ -8,7 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mjnav.gym
-from mjnav import maps
+from mjnav.world import maps
 from mjnav.gym import ENV_IDS, NavMazeEnv
 from mjnav.suite import nav_maze
 

@@ -34,12 +34,12 @@ def test_the_layers_hold(tmp_path):
 
 def test_an_import_that_climbs_a_layer_breaks_the_contract(tmp_path):
     def climb(pkg: Path):  # The world importing the command line: a cycle through every layer.
-        maze = pkg / "maze.py"
+        maze = pkg / "world" / "maze.py"
         maze.write_text(maze.read_text() + "\n\ndef _bad():\n    from mjnav import cli  # noqa: F401\n")
 
     result = _lint_copy(tmp_path, climb)
     assert result.returncode != 0
-    assert "BROKEN" in result.stdout and "mjnav.maze -> mjnav.cli" in result.stdout
+    assert "BROKEN" in result.stdout and "mjnav.world.maze -> mjnav.cli" in result.stdout
 
 
 def test_a_train_module_importing_its_supervisor_breaks_the_train_contract(tmp_path):

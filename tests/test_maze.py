@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from mjnav import maps
-from mjnav.maze import Maze, MazeError, generate
+from mjnav.world import maps
+from mjnav.world.maze import Maze, MazeError, generate
 
 CORRIDOR = """\
 *******

@@ -5,7 +5,7 @@ import math
 import pytest
 
 from mjnav import metrics
-from mjnav.maze import Maze, MazeError
+from mjnav.world.maze import Maze, MazeError
 
 # P at (1, 1) and G at (1, 3), a wall at (1, 2) between them: Manhattan 2 cells, geodesic 6
 # (down, along the bottom corridor, up).

@@ -18,7 +18,7 @@ import pytest
 
 from mjnav import cli, play, suite
 from mjnav._gl import RenderError
-from mjnav.geometry import GEOMETRY
+from mjnav.world.geometry import GEOMETRY
 from mjnav.suite import nav_maze
 
 STAGE = "static_goal_static_spawn_static_map"

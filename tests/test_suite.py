@@ -9,9 +9,10 @@ import pytest
 from dm_env import test_utils
 
 import mjnav
-from mjnav import maps, mjcf, suite
-from mjnav.geometry import GEOMETRY
-from mjnav.maze import generate
+from mjnav import suite
+from mjnav.world import maps, mjcf
+from mjnav.world.geometry import GEOMETRY
+from mjnav.world.maze import generate
 from mjnav.suite import nav_maze
 
 FORWARD, BACKWARD, LEFT, RIGHT = range(4)
@@ -430,7 +431,7 @@ def test_invalid_actions_are_rejected(action, message):
     env.close()
 
 
-GL_PROBE = ("import mjnav, os; from mjnav import maps; maps.load('09x09-training', 127); "
+GL_PROBE = ("import mjnav, os; from mjnav.world import maps; maps.load('09x09-training', 127); "
             "print(os.environ['MUJOCO_GL']); import mjnav.suite")
 
 
@@ -475,7 +476,7 @@ def test_a_backend_name_with_spaces_is_normalised_for_dm_control(tmp_path):
 def test_environments_sharing_one_gl_context_render_what_their_own_contexts_render():
     """Three maps stepped in lockstep on one SharedContext give the frames of three envs with
     their own contexts; the context is freed with the last environment."""
-    from mjnav.render import SharedContext
+    from mjnav.world.render import SharedContext
 
     context = SharedContext()
     maps_ = (127, 169, 246)
@@ -497,7 +498,7 @@ def test_environments_sharing_one_gl_context_render_what_their_own_contexts_rend
     assert context.gl is not None                 # still used by the last environment
     shared[-1].close()
     assert context.gl is None
-    with pytest.raises(ValueError, match="gl_context must be a mjnav.render.SharedContext"):
+    with pytest.raises(ValueError, match="gl_context must be a mjnav.world.render.SharedContext"):
         make(gl_context="egl")
 
 

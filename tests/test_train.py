@@ -2,7 +2,6 @@
 optimizers, checkpoints and resume, crashes, NaN, orphaned workers and Ctrl-C, the CLI arguments,
 and a short real training run."""
 
-import argparse
 import dataclasses
 import json
 import os

@@ -56,7 +56,7 @@ def test_the_sdist_holds_the_top_level_assets(built):
     _, sdist = built
     names = {n.split("/", 1)[1] for n in tarfile.open(sdist).getnames() if "/" in n}
     for path in ("assets/maps/09x09-training.jsonl", "assets/presets/smoke.toml",
-                 "assets/paper_results.json", "mjnav/maps.py", "pyproject.toml"):
+                 "assets/paper_results.json", "mjnav/world/maps.py", "pyproject.toml"):
         assert path in names, path
 
 
@@ -65,7 +65,7 @@ def test_a_non_editable_install_loads_map_127_and_a_preset(built, tmp_path):
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
                     "--no-index", "--target", str(target), str(wheel)], check=True)
-    probe = ("import sys; sys.path[:0] = sys.argv[1:]; import mjnav, mjnav.maps as m; "
+    probe = ("import sys; sys.path[:0] = sys.argv[1:]; import mjnav, mjnav.world.maps as m; "
              "from mjnav.experiments.preset import load_preset; "
              "print(mjnav.__file__); print(m.load('09x09-training', 127).shape); "
              "print(load_preset('smoke').name)")

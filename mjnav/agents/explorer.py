@@ -34,7 +34,7 @@ import dm_env
 import numpy as np
 
 from mjnav.agents import steering
-from mjnav.geometry import GEOMETRY
+from mjnav.world.geometry import GEOMETRY
 from mjnav.suite import nav_maze
 
 GRID_SIZE = 64  # Cells per side of the map, anchored at the world origin.

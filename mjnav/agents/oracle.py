@@ -11,7 +11,7 @@ import dm_env
 import numpy as np
 
 from mjnav.agents import steering
-from mjnav.maze import Maze
+from mjnav.world.maze import Maze
 
 
 def open_grid(maze: Maze) -> np.ndarray:

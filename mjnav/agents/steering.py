@@ -19,7 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
-from mjnav.geometry import GEOMETRY
+from mjnav.world.geometry import GEOMETRY
 
 FORWARD, BACKWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3  # The paper4 action set.
 PAPER4 = ("forward", "backward", "turn_left", "turn_right")  # Their names, in that order.

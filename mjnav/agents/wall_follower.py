@@ -36,7 +36,7 @@ import dm_env
 import numpy as np
 
 from mjnav.agents import steering
-from mjnav.geometry import GEOMETRY
+from mjnav.world.geometry import GEOMETRY
 
 MAX_RANGE = 6.0  # Metres: middle-row depth beyond this says nothing.
 BODY_HALF_WIDTH = GEOMETRY.agent_radius + 0.06  # Half-width of the strip checked ahead.

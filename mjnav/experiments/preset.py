@@ -11,7 +11,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable
 
-from mjnav import maps
+from mjnav.world import maps
 
 
 LEARNER = "nav_a3c"

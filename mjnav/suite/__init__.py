@@ -8,7 +8,7 @@ Domain ``nav_maze`` has one task per stage of the paper::
 
 ``task_kwargs`` (all optional): ``map_set``, ``map_id``, ``train_map_ids``, ``maze``, ``random``
 (seed), ``apple_prob``, ``random_textures``, ``image_size``, ``episode_steps``, ``goal_cell``,
-``spawn_cell``, ``action_set``, ``gl_context`` (a :class:`mjnav.render.SharedContext` for
+``spawn_cell``, ``action_set``, ``gl_context`` (a :class:`mjnav.world.render.SharedContext` for
 environments stepped together), ``control_timestep``, ``privileged_observations``,
 ``top_down_size``; see :func:`mjnav.suite.nav_maze.build_environment`.  ``environment_kwargs``
 go to ``dm_control.rl.control.Environment`` (``time_limit``, ``n_sub_steps``, ...), overriding

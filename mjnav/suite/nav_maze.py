@@ -52,11 +52,11 @@ except ModuleNotFoundError:
 except ImportError as exc:
     raise backend_failed(exc) from exc
 
-from mjnav import maps, mjcf, textures
+from mjnav.world import maps, mjcf, textures
 from mjnav.checks import check_int
-from mjnav.geometry import GEOMETRY
-from mjnav.maze import Cell, Maze
-from mjnav.render import Renderer, SharedContext
+from mjnav.world.geometry import GEOMETRY
+from mjnav.world.maze import Cell, Maze
+from mjnav.world.render import Renderer, SharedContext
 
 DEFAULT_MAP_SET = "09x09-training"
 DEFAULT_MAP_ID = 127  # The first of the paper's ten static-map maps.
@@ -446,10 +446,10 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
 
     ``map_id`` picks the map of the static-map stages; ``train_map_ids`` (default: the whole map
     set) is the pool that the random-map stage draws a map from each episode.  ``maze`` (a
-    :class:`~mjnav.maze.Maze` or its entity text, at most ``mjcf.MAX_MAZE_SIDE`` cells a side)
+    :class:`~mjnav.world.maze.Maze` or its entity text, at most ``mjcf.MAX_MAZE_SIDE`` cells a side)
     replaces the map set on static-map stages, for hand-made mazes.  ``goal_cell`` and
     ``spawn_cell`` override the map's ``G`` / ``P`` on stages where they are static.
-    ``gl_context`` (a :class:`~mjnav.render.SharedContext`) lets environments stepped by one
+    ``gl_context`` (a :class:`~mjnav.world.render.SharedContext`) lets environments stepped by one
     thread share one GL context, as a training worker's batch does.
 
     ``control_timestep`` is the agent step in seconds, a whole number of 0.01 s physics steps
@@ -480,7 +480,7 @@ def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: i
     image_size = check_int("image_size", image_size, MIN_IMAGE_SIZE, MAX_IMAGE_SIZE)
     episode_steps = check_int("episode_steps", episode_steps, 1, 10**7)
     if gl_context is not None and not isinstance(gl_context, SharedContext):
-        raise ValueError(f"gl_context must be a mjnav.render.SharedContext, got {type(gl_context).__name__}")
+        raise ValueError(f"gl_context must be a mjnav.world.render.SharedContext, got {type(gl_context).__name__}")
     privileged_observations = _check_privileged(privileged_observations)
     if top_down_size is None:
         top_down_size = TOP_DOWN_OBSERVATION_SIZE

@@ -282,7 +282,7 @@ def named_config(name: str) -> dict:
 def make_env(config: A3CConfig, seed: int, gl_context=None):
     """The nav_maze environment of ``config``, its task's RandomState seeded by ``seed``.
 
-    ``gl_context``: a :class:`mjnav.render.SharedContext` for environments stepped together.
+    ``gl_context``: a :class:`mjnav.world.render.SharedContext` for environments stepped together.
     """
     from mjnav import suite
 

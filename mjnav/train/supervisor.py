@@ -110,7 +110,8 @@ def final_evaluation(config: A3CConfig, checkpoint: Path, out: Path) -> dict:
     map of its pool), seeded from the run seed, sampled or greedy actions per
     ``config.eval_greedy``.
     """
-    from mjnav import evaluate, maps
+    from mjnav import evaluate
+    from mjnav.world import maps
     from mjnav.agents.nav_a3c_agent import NavA3CAgent
     from mjnav.suite import nav_maze
 
@@ -124,7 +125,7 @@ def final_evaluation(config: A3CConfig, checkpoint: Path, out: Path) -> dict:
         factory = functools.partial(NavA3CAgent, str(checkpoint), greedy=True)
     (row,) = evaluate.evaluate(factory, config.task, config.map_set, [map_id], config.eval_episodes,
                                out / "eval", seed=config.seed, workers=1, task_kwargs=task_kwargs,
-                               progress=False)
+                               progress=False, restart_if_agent_changed=True)
     return row
 
 

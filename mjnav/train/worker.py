@@ -26,7 +26,7 @@ import torch
 
 from mjnav.agents.nav_a3c import NavA3C, non_finite_parameters
 from mjnav.processes import exit_with_parent
-from mjnav.render import SharedContext
+from mjnav.world.render import SharedContext
 from mjnav.train.config import A3CConfig, make_env
 from mjnav.train.learner import apply_gradients, learn, sync_from
 from mjnav.train.rollout import BatchedActor

@@ -11,7 +11,7 @@ import functools
 import json
 from importlib import resources
 
-from mjnav.maze import Maze
+from mjnav.world.maze import Maze
 
 # The ten maps of the paper's static-map experiments (ids in 09x09-training).
 PAPER_MAPS = (127, 169, 246, 336, 445, 589, 691, 828, 844, 956)
@@ -69,7 +69,7 @@ def shape(map_set: str, map_id: int) -> tuple[int, int]:
 
 @functools.lru_cache(maxsize=None)
 def load(map_set: str, map_id: int) -> Maze:
-    """Loads map ``map_id`` of ``map_set`` as a :class:`~mjnav.maze.Maze`."""
+    """Loads map ``map_id`` of ``map_set`` as a :class:`~mjnav.world.maze.Maze`."""
     (map_id,) = check_ids(map_set, [map_id])
     entity, variations = _records(map_set)[map_id]
     if variations is not None and len(variations.split()) != len(entity.split()):

@@ -21,7 +21,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from mjnav.geometry import GEOMETRY
+from mjnav.world.geometry import GEOMETRY
 
 Cell = tuple[int, int]
 

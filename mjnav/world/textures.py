@@ -4,7 +4,7 @@ DeepMind Lab paints each texture region of a maze with one of a pool of wall tex
 32x32 procedural patterns (bricks, stripes, checks, dots, noise) in distinct colours: small, so
 software GL stays fast, and varied enough that a policy cannot rely on one look.
 
-``python -m mjnav.textures`` regenerates the pool deterministically (it is committed).
+``python -m mjnav.world.textures`` regenerates the pool deterministically (it is committed).
 """
 
 from __future__ import annotations

@@ -32,10 +32,10 @@ require_backend()  # MuJoCo reads MUJOCO_GL when imported; a bad value is named 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjnav import textures
-from mjnav.geometry import GEOMETRY, Geometry
-from mjnav.maze import Maze
-from mjnav.render import AGENT_GROUP, HIDDEN_GROUP, SKY_GROUP
+from mjnav.world import textures
+from mjnav.world.geometry import GEOMETRY, Geometry
+from mjnav.world.maze import Maze
+from mjnav.world.render import AGENT_GROUP, HIDDEN_GROUP, SKY_GROUP
 
 HIDDEN_Z = -5.0  # Height of sunk walls, goals and apples: far below the floor, out of every view.
 GOAL_RADIUS_VISUAL = 0.22
@@ -86,7 +86,7 @@ def check_shape(shape: tuple[int, int]) -> None:
     if max(rows, cols) > MAX_MAZE_SIDE:
         raise ValueError(f"a {rows}x{cols} maze is too large: mjnav compiles mazes of at most "
                          f"{MAX_MAZE_SIDE} cells a side (MuJoCo's build time grows with the square "
-                         "of the wall count; see mjnav.mjcf.MAX_MAZE_SIDE)")
+                         "of the wall count; see mjnav.world.mjcf.MAX_MAZE_SIDE)")
 
 
 def maze_xml(shape: tuple[int, int], max_apples: int, geometry: Geometry = GEOMETRY) -> str:
