@@ -169,7 +169,8 @@ def main() -> None:
     for run, cfg in zip(args.runs, configs):
         lines.append(f"mjnav train --task {cfg['task']} --map {cfg['map_id']} --steps {cfg['total_steps']} "
                      f"--workers {cfg['workers']} --envs-per-worker {cfg['envs_per_worker']} "
-                     f"--rollout {cfg['rollout']} --seed {cfg['seed']} --eval-episodes 0 --out {run}")
+                     f"--rollout {cfg['rollout']} --lr-schedule {cfg.get('lr_schedule', 'constant')} "
+                     f"--seed {cfg['seed']} --eval-episodes 0 --out {run}")
     target = f" --target {args.target}" if args.target else ""
     lines += [f"python benchmarks/learning_curve.py {runs} --name {args.name} --episodes {args.episodes}{target}",
               "```", ""]

@@ -110,7 +110,11 @@ class A3CConfig:
     # gradient that averages 4x more samples.  (At 1e-3 without the encoder's LayerNorm, LSTM1
     # saturated within 44k steps: see NavA3CConfig.encoder_layer_norm.)
     lr: float = 1e-3
-    lr_schedule: str = "constant"   # Or "linear" to 0 at total_steps (Mnih et al. annealed).
+    # Linear to 0 at total_steps (Mnih et al. 2016 annealed their learning rates so), or
+    # "constant".  On map 127 (stage 1, seed 0, 1M steps; benchmarks/results/learning/
+    # map127_stage1_lrlinear.md) a constant 1e-3 peaked at a training reward of 83 near 400k steps
+    # and fell back to 55-70; the linear decay kept climbing, past 100 by 550k.
+    lr_schedule: str = "linear"
     adam_betas: tuple[float, float] = (0.9, 0.999)  # torch defaults.
     eps: float = 1e-5               # Adam's/RMSprop's epsilon (cleanrl's Adam eps).
     rmsprop_alpha: float = 0.99     # Mnih et al.'s shared RMSProp decay.
@@ -265,7 +269,8 @@ class A3CConfig:
 NAMED_CONFIGS: dict[str, dict] = {
     "mjnav": {},
     "paper": {
-        "lr": 1e-4, "rollout": 20, "gae_lambda": 1.0, "reward_scale": 1.0, "entropy_coef": 1e-3,
+        "lr": 1e-4, "lr_schedule": "constant", "rollout": 20, "gae_lambda": 1.0, "reward_scale": 1.0,
+        "entropy_coef": 1e-3,
         "depth1_coef": 33.0, "depth2_coef": 33.0, "loop_coef": 1.0, "envs_per_worker": 1,
         "net": {"reward_input_scale": 1.0, "velocity_input": False, "encoder_layer_norm": False},
     },
