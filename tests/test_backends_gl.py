@@ -15,6 +15,7 @@ libraries: https://gitlab.freedesktop.org/glvnd/libglvnd/-/blob/master/src/EGL/i
 
 from __future__ import annotations
 
+import ctypes.util
 import json
 import os
 import shutil
@@ -99,6 +100,8 @@ def assert_same_frames(frames: dict, reference: dict) -> None:
         np.testing.assert_array_equal(frames[key], reference[key], err_msg=key)
 
 
+@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None,
+                    reason="OSMesa is not installed: apt-get install libosmesa6 (.ci/run does)")
 def test_osmesa_renders_the_same_frames_as_egl(tmp_path, egl):
     """MUJOCO_GL=osmesa: drawn through libOSMesa, not EGL, and every frame equals EGL's."""
     reference, egl_facts = egl
