@@ -99,6 +99,8 @@ def test_report_has_every_study_with_budgets_and_paper_numbers(results, written)
                      rf"{stage1['reward']:.2f} \|", stages)
     unseen = _section(text, "## Study 2")
     assert "| 1 | textures on, apples 0 | nav_a3c | 100 |" in unseen
+    # rliable's aggregates per K and variant: one held-out map, two episodes.
+    assert re.search(r"\| 1 \| textures off, apples 0 \| nav_a3c \| 1 \| 2 \| [-\d.]+ \[", unseen)
     assert "textures off, apples 0 | nav_a3c" in unseen
     assert "K = 10, 100, 500, 1000" in unseen  # The paper's Ks we did not run, as text.
     planning = _section(text, "## Study 3")

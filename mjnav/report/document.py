@@ -116,7 +116,9 @@ def _section_stages(res: Results, out: Path, figures: list[str]) -> list[str]:
             rs = [r for r in by_stage[stage] if r["agent"] == agent]
             table.append([stage] + _stage_row(agent, rs))
     lines += ["Per stage (all maps):", "", md_table(header, table), ""]
-    lines += _aggregate_lines(res, by_stage, ref)
+    lines += _aggregate_lines(
+        res, [([stage], by_stage[stage], ref.get(STAGES[stage - 1], {}).get("reward", math.nan))
+              for stage in sorted(by_stage)], ("Stage",))
 
     per_map = []
     for stage in sorted(by_stage):
@@ -141,25 +143,29 @@ def _section_stages(res: Results, out: Path, figures: list[str]) -> list[str]:
     return lines
 
 
-def _aggregate_lines(res: Results, by_stage: dict, ref: dict) -> list[str]:
-    """Study 1's reward aggregated over maps: IQM, mean and median with rliable's intervals."""
+def _aggregate_lines(res: Results, groups: list[tuple[list, list[dict], float]],
+                     lead: Sequence[str]) -> list[str]:
+    """The reward aggregated over maps: IQM, mean and median with rliable's intervals.
+
+    ``groups``: ``(leading cells, rows, the paper's mean)``, one per table group (a stage, or
+    a K and variant); each agent of a group's rows gets a line; ``lead`` names the cells.
+    """
     table = []
-    for stage in sorted(by_stage):
-        agents = agent_order(by_stage[stage])
-        scores = {a: aggregates.episode_scores(res.root, [r for r in by_stage[stage]
-                                                          if r["agent"] == a]) for a in agents}
-        estimates = aggregates.interval_estimates(scores, seed=stage)
-        paper_mean = ref.get(STAGES[stage - 1], {}).get("reward", math.nan)
+    for seed, (cells, rows, paper_mean) in enumerate(groups):
+        agents = agent_order(rows)
+        scores = {a: aggregates.episode_scores(res.root, [r for r in rows if r["agent"] == a])
+                  for a in agents}
+        estimates = aggregates.interval_estimates(scores, seed=seed)
         for agent in agents:
             e = estimates[agent]
-            table.append([stage, agent, scores[agent].shape[1], scores[agent].shape[0]]
+            table.append(list(cells) + [agent, scores[agent].shape[1], scores[agent].shape[0]]
                          + [f"{fmt(p)} [{fmt(lo)}, {fmt(hi)}]" for p, lo, hi in
                             (e[name] for name in aggregates.AGGREGATES)] + [fmt(paper_mean)])
     return ["Reward aggregated over maps, with 95% stratified-bootstrap intervals (episodes "
             "resampled within each map; rliable, Agarwal et al. 2021).  The IQM is the mean of "
             "the middle half of all episodes' rewards; mean and median are of the per-map means, "
             "as the paper reports them:", "",
-            md_table(("Stage", "Agent", "Maps", "Episodes per map", "IQM", "Mean of maps",
+            md_table((*lead, "Agent", "Maps", "Episodes per map", "IQM", "Mean of maps",
                       "Median of maps", "Paper: mean of maps"), table), ""]
 
 
@@ -195,6 +201,10 @@ def _section_unseen(res: Results, out: Path, figures: list[str]) -> list[str]:
                          + [fmt_pm(*pooled(rs, "di_manhattan")[:2])])
     missing = [k for k in ref if k.isdigit() and int(k) not in shown_paper]
     lines += [md_table(header, table), ""]
+    lines += _aggregate_lines(
+        res, [([fmt(k), variant_label(variant)], groups[(k, variant)],
+               ref[str(k)]["reward"] if k is not None and str(k) in ref and variant == PAPER_VARIANT
+               else math.nan) for k, variant in keys], ("K", "Variant"))
     if missing:
         lines += [f"The paper also reports K = {', '.join(missing)} (textures on, apples off): "
                   + "; ".join(f"K={k}: reward {fmt(ref[k]['reward'])}, latency "
