@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from mjnav import curves, evaluate, metrics, paper
+from mjnav.train import A3CConfig
 
 OUT = Path(__file__).parent / "results" / "learning"
 STAGE_NUMBER = {"static_goal_static_spawn_static_map": 1, "static_goal_random_spawn_static_map": 2,
@@ -52,11 +53,11 @@ def _latency_ci(records: list[dict], seed: int = 0) -> tuple[float, float, float
     return value, float(np.percentile(draws, 2.5)), float(np.percentile(draws, 97.5))
 
 
-def _evaluate(agent: str, config: dict, episodes: int, workers: int, out: Path) -> dict:
-    """One agent's summary row, plus the latency interval, on the run's stage and map."""
-    kwargs = {"image_size": config["image_size"], "apple_prob": 0.0, **config.get("task_kwargs", {})}
-    (row,) = evaluate.evaluate(agent, config["task"], config["map_set"], [config["map_id"]], episodes,
-                               out, workers=workers, task_kwargs=kwargs)
+def _evaluate(agent: str, config: A3CConfig, episodes: int, workers: int, out: Path) -> dict:
+    """One agent's summary row, plus the latency interval, on the run's task with apples off."""
+    task = config.task.replace(apple_prob=0.0)
+    (row,) = evaluate.evaluate(agent, task, task.map_set, task.map_ids[:1], episodes, out,
+                               workers=workers)
     records = evaluate.read_records(out / evaluate.EPISODES_FILE)
     row = dict(row)
     row["latency_rom"], row["latency_lo"], row["latency_hi"] = _latency_ci(records)
@@ -109,37 +110,38 @@ def main() -> None:
                         help="reward=100 or goals_vs_oracle=0.65: checked on the median over seeds")
     args = parser.parse_args()
 
-    configs = [json.loads((run / "config.json").read_text()) for run in args.runs]
-    key = {(c["task"], c["map_set"], c["map_id"]) for c in configs}
-    if len(key) != 1:
-        sys.exit(f"the runs train different stages or maps: {sorted(key)}")
+    configs = [A3CConfig.from_dict(json.loads((run / "config.json").read_text())) for run in args.runs]
+    if len({c.task for c in configs}) != 1:
+        sys.exit(f"the runs train different tasks: {sorted({str(c.task) for c in configs})}")
     config = configs[0]
+    task = config.task
     rows = {agent: _evaluate(agent, config, args.episodes, args.workers, args.evals / args.name / agent)
             for agent in ("random", "oracle")}
     learned = []
     for run, cfg in zip(args.runs, configs):
         row = _evaluate(str(run / "checkpoint.pt"), cfg, args.episodes, args.workers,
                         args.evals / args.name / run.name)
-        row["run"], row["seed"] = run.name, cfg["seed"]
+        row["run"], row["seed"] = run.name, cfg.seed
         row["trained_steps"] = curves.read_curve(run / "progress.csv").last_step
         row["goals_vs_oracle"] = float(row["goals"]) / float(rows["oracle"]["goals"])
         learned.append(row)
 
     OUT.mkdir(parents=True, exist_ok=True)
     for run, cfg in zip(args.runs, configs):
-        shutil.copy(run / "progress.csv", OUT / f"{args.name}_seed{cfg['seed']}_progress.csv")
-    stage = STAGE_NUMBER[config["task"]]
-    paper_row = _paper_row(config["task"])
+        shutil.copy(run / "progress.csv", OUT / f"{args.name}_seed{cfg.seed}_progress.csv")
+    stage = STAGE_NUMBER[task.stage]
+    paper_row = _paper_row(task.stage)
     _plot(args.runs, rows, args.name, paper_row, OUT / f"{args.name}_curve.png")
 
     head = ("| agent | steps | reward | goals | goals / oracle | latency 1:>1 [95% CI] | DI | SPL |\n"
             "|---|---|---|---|---|---|---|---|")
-    lines = [f"# {args.name}: stage {stage} ({config['task']}), map {config['map_id']} of {config['map_set']}",
+    lines = [f"# {args.name}: stage {stage} ({task.stage}), map {task.map_ids[0]} of {task.map_set}",
              "",
-             f"Trained with `mjnav train` ({config['workers']} Hogwild workers x "
-             f"{config['envs_per_worker']} environments, {config['image_size']}x{config['image_size']} RGB, "
-             f"apples {config['apple_prob']:.0%} while training); evaluated with apples off, "
-             f"{args.episodes} episodes of 1200 steps, sampled actions, the same episode seeds for every agent.",
+             f"Trained with `mjnav train` ({config.workers} Hogwild workers x "
+             f"{config.envs_per_worker} environments, {task.image_size}x{task.image_size} RGB, "
+             f"apples {task.apple_prob:.0%} while training); evaluated with apples off, "
+             f"{args.episodes} episodes of {task.episode_steps} steps, sampled actions, the same "
+             "episode seeds for every agent.",
              "", f"![curves]({args.name}_curve.png)", "", head]
 
     def line(label, steps, r):
@@ -167,10 +169,10 @@ def main() -> None:
     runs = " ".join(str(r) for r in args.runs)
     lines += ["", "Regenerate:", "", "```bash"]
     for run, cfg in zip(args.runs, configs):
-        lines.append(f"mjnav train --task {cfg['task']} --map {cfg['map_id']} --steps {cfg['total_steps']} "
-                     f"--workers {cfg['workers']} --envs-per-worker {cfg['envs_per_worker']} "
-                     f"--rollout {cfg['rollout']} --lr-schedule {cfg.get('lr_schedule', 'constant')} "
-                     f"--seed {cfg['seed']} --eval-episodes 0 --out {run}")
+        lines.append(f"mjnav train --task {cfg.task.stage} --map {cfg.task.map_ids[0]} --steps {cfg.total_steps} "
+                     f"--workers {cfg.workers} --envs-per-worker {cfg.envs_per_worker} "
+                     f"--rollout {cfg.rollout} --lr-schedule {cfg.lr_schedule} "
+                     f"--seed {cfg.seed} --eval-episodes 0 --out {run}")
     target = f" --target {args.target}" if args.target else ""
     lines += [f"python benchmarks/learning_curve.py {runs} --name {args.name} --episodes {args.episodes}{target}",
               "```", ""]

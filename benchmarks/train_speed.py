@@ -76,9 +76,10 @@ def part_env(processes: int, seconds: float, image_size: int) -> dict:
 
 def part_train(workers: int, envs: int, rollout: int, seconds: float, image_size: int) -> dict:
     """A3C agent steps/s with ``workers`` workers of ``envs`` environments, and their peak RSS."""
+    from mjnav.suite import TaskSpec
     from mjnav.train import A3CConfig, train
 
-    config = A3CConfig(task=STAGE, map_id=MAP_ID, image_size=image_size, workers=workers,
+    config = A3CConfig(task=TaskSpec(STAGE, map_id=MAP_ID, image_size=image_size), workers=workers,
                        envs_per_worker=envs, rollout=rollout, total_steps=10**9, log_interval_s=5.0,
                        checkpoint_interval_s=10**6, eval_episodes=0)
     with tempfile.TemporaryDirectory() as tmp:

@@ -45,6 +45,7 @@ import torch
 import torch.nn.functional as F
 
 from mjnav.agents.nav_a3c import NavA3C, State, n_step_returns
+from mjnav.suite import TaskSpec
 
 OBJECTIVES = ("a3c", "action_value")
 
@@ -205,28 +206,31 @@ def play_episode(model: NavA3C, env, steps: int, seed: int = 0, greedy: bool = F
     return episode
 
 
-def attention_strip(checkpoint_path, task: str, task_kwargs: dict | None = None, steps: int = 160,
+def attention_strip(checkpoint_path, task, task_kwargs: dict | None = None, steps: int = 160,
                     every: int = 20, seed: int = 0, *, objective: str = "a3c",
                     greedy: bool = False, through_time: bool = False, gap: int = 2,
                     scale: int = 1) -> np.ndarray:
-    """Plays an episode of nav_maze ``task`` with the checkpoint's agent and returns its strip.
+    """Plays an episode of ``task`` with the checkpoint's agent and returns its strip.
 
-    ``task_kwargs``: nav_maze arguments (``map_set``, ``map_id`` or ``train_map_ids``,
-    ``episode_steps``, ...); ``image_size`` defaults to the model's, ``random`` is ``seed``.
+    ``task`` is a :class:`~mjnav.suite.TaskSpec`, or a nav_maze stage with ``task_kwargs``
+    (``map_set``, ``map_id`` or ``train_map_ids``, ``episode_steps``, ...; ``image_size``
+    defaults to the model's); ``seed`` seeds the episode.
     The episode runs ``steps`` steps (or to its end); the strip (:func:`make_strip`) shows every
     ``every``-th frame over its attention-masked copy.  The loss is the checkpoint's: its
     ``gamma`` and ``reward_scale`` for ``"a3c"``.
     """
-    from mjnav import suite
     from mjnav.agents.nav_a3c_agent import resolve_checkpoint_path
     from mjnav.train import load_checkpoint
 
     ckpt = load_checkpoint(resolve_checkpoint_path(checkpoint_path))
     model = ckpt.model.eval()
-    kwargs = {"image_size": model.config.image_size, **dict(task_kwargs or {}), "random": int(seed)}
+    if not isinstance(task, TaskSpec):
+        task = TaskSpec(stage=task, **{"image_size": model.config.image_size, **dict(task_kwargs or {})})
+    elif task_kwargs:
+        raise ValueError("task_kwargs apply with a stage name; a TaskSpec holds its settings")
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # One episode of a small net: extra threads only contend.
-    env = suite.load("nav_maze", task, kwargs)
+    env = task.load(int(seed))
     try:
         episode = play_episode(model, env, steps, seed=seed, greedy=greedy)
         maps = attention_maps(model, episode["rgb"], episode["prev_action"],

@@ -29,6 +29,7 @@ import signal
 import time
 from multiprocessing import connection
 
+from mjnav.checks import check_int
 from mjnav.experiments import Trial, run_trial
 from mjnav.processes import exit_with_parent
 
@@ -70,9 +71,8 @@ class LocalBackend:
 
     def __init__(self, parallel: int | None = None, cpus: int | None = None):
         for name, value in (("parallel", parallel), ("cpus", cpus)):
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int)
-                                      or value < 1):
-                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+            if value is not None:
+                check_int(name, value, 1)
         self.parallel = parallel
         self.cpus = cpus or os.cpu_count() or 1
         self._running: dict = {}  # receiving end of the pipe -> (trial, process)
@@ -186,9 +186,8 @@ class RayBackend:
 
     def __init__(self, address: str | None = None, parallel: int | None = None,
                  init_kwargs: dict | None = None):
-        if parallel is not None and (isinstance(parallel, bool) or not isinstance(parallel, int)
-                                     or parallel < 1):
-            raise ValueError(f"parallel must be an int >= 1, got {parallel!r}")
+        if parallel is not None:
+            check_int("parallel", parallel, 1)
         self.address, self.parallel = address, parallel
         self.init_kwargs = dict(init_kwargs or {})
         self._refs: dict = {}  # ObjectRef -> trial

@@ -53,12 +53,10 @@ parse_ids = maps.parse_ids
 
 
 def task_default(name: str):
-    """The default of the nav_maze task argument ``name`` (from build_environment's signature)."""
-    import inspect
+    """The default of the task setting ``name``: :class:`mjnav.suite.TaskSpec`'s field default."""
+    from mjnav.suite import TaskSpec
 
-    from mjnav.suite import nav_maze
-
-    return inspect.signature(nav_maze.build_environment).parameters[name].default
+    return getattr(TaskSpec, name)
 
 
 def _cell(text: str) -> list[int]:
@@ -84,25 +82,28 @@ def add_env_arguments(parser: argparse.ArgumentParser) -> None:
                    help="map ids of the random-map stage, e.g. 1-1000 or 1-10,20 "
                         "(default: the whole map set)")
     g.add_argument("--seed", type=int, default=0, help="seed of the env and the agent (default: 0)")
-    g.add_argument("--image-size", type=int, default=84,
+    g.add_argument("--image-size", type=int, default=task_default("image_size"),
                    help="egocentric image size in pixels (default: %(default)s)")
+
+
+def _check_map_option(task: str | None, map_id) -> None:
+    """``--map`` is for the static-map stages; the random-map stage takes ``--train-maps``."""
+    from mjnav.suite import nav_maze
+
+    stage = nav_maze.STAGES.get(task)
+    if stage is not None and not stage.static_map and map_id is not None:
+        raise ValueError(f"--map applies to the static-map stages, not {task!r}; use --train-maps")
 
 
 def build_env(args: argparse.Namespace):
     """The nav_maze environment that :func:`add_env_arguments`' options describe."""
-    from mjnav import suite
-    from mjnav.suite import nav_maze
+    from mjnav.suite import TaskSpec
 
-    task_kwargs = {"map_set": args.map_set, "random": args.seed, "image_size": args.image_size}
-    stage = nav_maze.STAGES.get(args.task)
-    if stage is not None and not stage.static_map and args.map is not None:
-        raise ValueError(f"--map applies to the static-map stages, not {args.task!r}; "
-                         "use --train-maps")
-    if args.map is not None:
-        task_kwargs["map_id"] = args.map
-    if args.train_maps is not None:
-        task_kwargs["train_map_ids"] = parse_ids(args.train_maps)
-    return suite.load("nav_maze", args.task, task_kwargs)
+    _check_map_option(args.task, args.map)
+    train_map_ids = None if args.train_maps is None else parse_ids(args.train_maps)
+    spec = TaskSpec(stage=args.task, map_set=args.map_set, map_id=args.map,
+                    train_map_ids=train_map_ids, image_size=args.image_size)
+    return spec.load(args.seed)
 
 
 def resolve_policy(arg: str, env, seed: int = 0):
@@ -172,7 +173,7 @@ def add_eval(subparsers) -> None:
     g.add_argument("--maps", required=True, metavar="IDS",
                    help="map ids, e.g. 127,169 or 1-10,20; on the random-map stage each row "
                         "runs on one of these maps")
-    g.add_argument("--image-size", type=int, default=84,
+    g.add_argument("--image-size", type=int, default=task_default("image_size"),
                    help="egocentric image size in pixels (default: %(default)s)")
     g.add_argument("--episode-steps", type=int, default=task_default("episode_steps"),
                    help="agent steps per episode (default: %(default)s)")
@@ -303,9 +304,11 @@ def _key_value(text: str) -> tuple[str, object]:
     return key.strip(), parsed
 
 
+# ``mjnav train`` option -> field of its A3CConfig's TaskSpec.
+_TRAIN_TASK_FIELDS = {"task": "stage", "map_set": "map_set", "map": "map_id", "image_size": "image_size",
+                      "apple_prob": "apple_prob", "episode_steps": "episode_steps"}
 # ``mjnav train`` option -> A3CConfig field.
-_TRAIN_FIELDS = {"task": "task", "map_set": "map_set", "map": "map_id", "seed": "seed",
-                 "image_size": "image_size", "apple_prob": "apple_prob", "steps": "total_steps",
+_TRAIN_FIELDS = {"seed": "seed", "steps": "total_steps",
                  "workers": "workers", "envs_per_worker": "envs_per_worker", "rollout": "rollout",
                  "gamma": "gamma", "gae_lambda": "gae_lambda", "reward_scale": "reward_scale",
                  "entropy_coef": "entropy_coef", "optimizer": "optimizer", "lr": "lr",
@@ -333,19 +336,19 @@ def add_train(subparsers) -> None:
     g = p.add_argument_group("environment")
     g.add_argument("--task", metavar="STAGE", default=None,
                    help=f"nav_maze stage (required for a new run): {', '.join(nav_maze.STAGES)}")
-    g.add_argument("--map-set", default=None, help=f"map set (default: {d['map_set']})")
+    g.add_argument("--map-set", default=None, help=f"map set (default: {task_default('map_set')})")
     g.add_argument("--map", type=int, default=None, metavar="ID",
-                   help=f"map of the static-map stages (default: {d['map_id']})")
+                   help=f"map of the static-map stages (default: {nav_maze.DEFAULT_MAP_ID})")
     g.add_argument("--train-maps", default=None, metavar="IDS",
                    help="map pool of the random-map stage, e.g. 1-1000 or 1,5,9-12 (default: the whole set)")
     g.add_argument("--maze", default=None, metavar="FILE",
                    help="a hand-made maze (entity text file) instead of the map set; static-map stages")
     g.add_argument("--episode-steps", metavar="N", type=_count, default=None,
-                   help="agent steps per episode (default: 1200, the paper's)")
+                   help=f"agent steps per episode (default: {task_default('episode_steps')}, the paper's)")
     g.add_argument("--apple-prob", metavar="P", type=float, default=None,
-                   help=f"fraction of apple cells filled (default: {d['apple_prob']})")
+                   help=f"fraction of apple cells filled (default: {task_default('apple_prob')})")
     g.add_argument("--image-size", metavar="PIXELS", type=int, default=None,
-                   help=f"egocentric image size (default: {d['image_size']})")
+                   help=f"egocentric image size (default: {task_default('image_size')})")
     g.add_argument("--seed", metavar="N", type=int, default=None, help=f"run seed (default: {d['seed']})")
     t = p.add_argument_group("training")
     t.add_argument("--out", required=True, metavar="DIR", help="run directory, e.g. runs/NAME")
@@ -401,38 +404,38 @@ def train_config_from_args(args: argparse.Namespace, base: dict | None = None):
     Without ``base`` the options apply over the named config (``--config``, default ``mjnav``).
     """
     from mjnav.agents.nav_a3c import NavA3CConfig
-    from mjnav.suite import nav_maze
     from mjnav.train import A3CConfig, named_config
 
     if base is not None and args.config is not None:
         raise ValueError("--config applies to a new run; a resumed run keeps its saved settings")
-    d = dict(base) if base is not None else named_config(args.config or "mjnav")
+    d = A3CConfig.from_dict(base).to_dict() if base is not None else named_config(args.config or "mjnav")
+    d.pop("config_version", None)
     for dest, name in _TRAIN_FIELDS.items():
         value = getattr(args, dest, None)
         if value is not None:
             d[name] = value
-    known = {f.name for f in dataclasses.fields(A3CConfig)}
+    known = {f.name for f in dataclasses.fields(A3CConfig)} - {"task", "net"}
     for key, value in args.set or ():
-        if key not in known or key == "net":
-            raise ValueError(f"--set {key}=...: not an A3CConfig field; known: "
-                             f"{', '.join(sorted(known - {'net'}))}")
+        if key not in known:
+            raise ValueError(f"--set {key}=...: not an A3CConfig field; known: {', '.join(sorted(known))} "
+                             "(the task has its own options: --task, --map, --image-size, ...)")
         d[key] = value
-    if d.get("task") is None:
+    task = dict(d.get("task") or {})
+    for dest, name in _TRAIN_TASK_FIELDS.items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            task[name] = value
+    if task.get("stage") is None:
         raise ValueError("--task is required for a new run")
-    stage = nav_maze.STAGES.get(d["task"])
-    if stage is not None and not stage.static_map and args.map is not None:
-        raise ValueError(f"--map applies to the static-map stages, not {d['task']!r}; use --train-maps")
+    _check_map_option(task["stage"], args.map)
     if args.train_maps is not None:
-        d["train_map_ids"] = maps.parse_ids(args.train_maps)
-    task_kwargs = dict(d.get("task_kwargs") or {})
+        task["train_map_ids"] = maps.parse_ids(args.train_maps)
     if args.maze is not None:
         try:
-            task_kwargs["maze"] = Path(args.maze).read_text()
+            task["maze"] = Path(args.maze).read_text()
         except OSError as exc:
             raise ValueError(f"cannot read --maze {args.maze!r}: {exc.strerror}") from None
-    if args.episode_steps is not None:
-        task_kwargs["episode_steps"] = args.episode_steps
-    d["task_kwargs"] = task_kwargs
+    d["task"] = task
     if args.net:
         net = dict(d.get("net") or {})
         net_fields = {f.name for f in dataclasses.fields(NavA3CConfig)}

@@ -57,7 +57,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import hashlib
-import inspect
 import io
 import json
 import math
@@ -73,9 +72,12 @@ from typing import Callable, Iterable, Sequence, Union
 import numpy as np
 
 from mjnav import metrics
-from mjnav.world import maps
+from mjnav.checks import check_fields, check_int, check_int_list
 from mjnav.files import DirectoryLock, atomic_write, atomic_write_text, file_sha256
 from mjnav.processes import exit_with_parent
+from mjnav.suite.spec import FIELDS as TASK_FIELDS
+from mjnav.suite.spec import TaskSpec
+from mjnav.world import maps
 
 AgentSpec = Union[str, Callable]  # A registry name, or a picklable factory (env, seed) -> Agent.
 
@@ -190,13 +192,12 @@ class _Job:
     """What a worker needs to build environments and run episodes; picklable.
 
     ``agent`` is what the worker builds agents from (for a checkpoint, the run's snapshot copy);
-    ``label`` is the name recorded in every record.
+    ``label`` is the name recorded in every record; ``spec`` is the task, put on each map with
+    :meth:`~mjnav.suite.TaskSpec.on_map`; ``map_set`` is the rows' label.
     """
 
-    def __init__(self, agent: AgentSpec, label: str, task: str, map_set: str, task_kwargs: dict,
-                 seed: int):
-        self.agent, self.label, self.task, self.map_set = agent, label, task, map_set
-        self.task_kwargs, self.seed = task_kwargs, seed
+    def __init__(self, agent: AgentSpec, label: str, spec: TaskSpec, map_set: str, seed: int):
+        self.agent, self.label, self.spec, self.map_set, self.seed = agent, label, spec, map_set, seed
         self._env, self._env_map = None, None
 
     def __getstate__(self):
@@ -209,17 +210,7 @@ class _Job:
         """The environment of ``map_id``, built once; the previous map's one is closed."""
         if self._env_map != map_id:
             self.close()
-            from mjnav import suite
-            from mjnav.suite import nav_maze
-
-            kwargs = dict(self.task_kwargs, random=self.seed)
-            if "maze" not in kwargs:
-                kwargs["map_set"] = self.map_set
-                if nav_maze.STAGES[self.task].static_map:
-                    kwargs["map_id"] = map_id
-                else:
-                    kwargs["train_map_ids"] = [map_id]
-            self._env = suite.load("nav_maze", self.task, kwargs)
+            self._env = self.spec.on_map(map_id).load(self.seed)
             self._env_map = map_id
         return self._env
 
@@ -227,7 +218,7 @@ class _Job:
         """The ``episodes.jsonl`` record of one episode."""
         seed = episode_seed(self.seed, map_id, episode)
         measured = run_episode(self.env_for(map_id), _agent_factory(self.agent), seed)
-        return {"agent": self.label, "task": self.task, "map_set": self.map_set,
+        return {"agent": self.label, "task": self.spec.stage, "map_set": self.map_set,
                 "map_id": int(map_id), "episode": int(episode), **measured}
 
     def close(self) -> None:
@@ -408,9 +399,10 @@ def format_summary(rows: Sequence[dict]) -> str:
 
 
 # ---- the harness ----
-def _check(agent, task, map_set, map_ids, episodes, seed, workers, task_kwargs) -> tuple[list, dict]:
+def _check(agent, task, map_set, map_ids, episodes, seed, workers, task_kwargs
+           ) -> tuple[TaskSpec, str, list[int]]:
+    """The checked task spec (on the first map), the rows' map set and the map ids."""
     from mjnav.agents.registry import check_agent
-    from mjnav.suite import nav_maze
 
     if isinstance(agent, str):
         check_agent(agent)
@@ -423,42 +415,45 @@ def _check(agent, task, map_set, map_ids, episodes, seed, workers, task_kwargs) 
         except Exception as exc:
             raise ValueError(f"agent factory {agent!r} cannot be pickled for worker processes "
                              f"({exc}); use a module-level class or function, or workers=1") from None
-    if task not in nav_maze.STAGES:
-        raise ValueError(f"unknown nav_maze task {task!r}; tasks: {', '.join(nav_maze.STAGES)}")
     for name, value, low in (("episodes", episodes, 1), ("workers", workers, 1), ("seed", seed, 0)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-    task_kwargs = dict(task_kwargs or {})
-    allowed = set(inspect.signature(nav_maze.build_environment).parameters) - {
-        "stage_name", "environment_kwargs", *RESERVED_TASK_KWARGS}
-    reserved = sorted(set(task_kwargs) & set(RESERVED_TASK_KWARGS))
-    if reserved:
-        raise ValueError(f"task_kwargs {reserved} are set by evaluate() per map and episode; "
-                         "pass map_set and map_ids, and seed")
-    unknown = sorted(set(task_kwargs) - allowed)
-    if unknown:
-        raise ValueError(f"unknown task_kwargs {unknown}; allowed: {', '.join(sorted(allowed))}")
-    try:
-        task_kwargs = json.loads(json.dumps(task_kwargs))  # Normalised as config.json stores it.
-    except (TypeError, ValueError):
-        raise ValueError(f"task_kwargs must be JSON-serialisable (give a maze as its text), "
-                         f"got {task_kwargs!r}") from None
+        check_int(name, value, low)
     if isinstance(map_ids, (str, bytes)) or not isinstance(map_ids, Iterable):
         raise ValueError(f"map_ids must be a list of ints, got {map_ids!r}")
     map_ids = list(map_ids)
     if not map_ids:
         raise ValueError("map_ids is empty; give at least one map id")
-    if "maze" in task_kwargs:  # A hand-made maze: map ids are only labels.
-        for m in map_ids:
-            if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
-                raise ValueError(f"map ids must be ints >= 0, got {m!r}")
-        map_ids = [int(m) for m in map_ids]
-    else:
-        map_ids = maps.check_ids(map_set, map_ids)
+    map_ids = check_int_list("map_ids", map_ids)
     duplicates = sorted({m for m in map_ids if map_ids.count(m) > 1})
     if duplicates:
         raise ValueError(f"map ids {duplicates} are listed more than once")
-    return map_ids, task_kwargs
+    task_kwargs = dict(task_kwargs or {})
+    if isinstance(task, TaskSpec):
+        if task_kwargs:
+            raise ValueError("task_kwargs apply with a stage name; a TaskSpec holds its settings")
+        if map_set is not None and map_set != task.map_set and task.maze is None:
+            raise ValueError(f"map_set {map_set!r} differs from the TaskSpec's {task.map_set!r}")
+        spec = task
+    else:
+        reserved = sorted(set(task_kwargs) & set(RESERVED_TASK_KWARGS))
+        if reserved:
+            raise ValueError(f"task_kwargs {reserved} are set by evaluate() per map and episode; "
+                             "pass map_set and map_ids, and seed")
+        check_fields("task_kwargs", task_kwargs, set(TASK_FIELDS) - {"stage", *RESERVED_TASK_KWARGS})
+        spec = TaskSpec.on_maps(task, map_ids[:1], map_set=map_set or TaskSpec.map_set, **task_kwargs)
+    spec = spec.on_map(map_ids[0])
+    if spec.maze is None:
+        maps.check_ids(spec.map_set, map_ids)
+        for m in map_ids[1:]:
+            spec.on_map(m)  # A goal_cell or spawn_cell must fit every map: checked now.
+    return spec, map_set or spec.map_set, map_ids
+
+
+def _recorded_task_kwargs(spec: TaskSpec) -> dict:
+    """Every setting of ``spec`` but its stage and maps, as config.json records ``task_kwargs``."""
+    d = spec.to_dict()
+    for name in ("stage", *RESERVED_TASK_KWARGS):
+        d.pop(name, None)
+    return d
 
 
 def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], episodes: int,
@@ -468,23 +463,24 @@ def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], 
 
     ``agent`` is a name from :data:`mjnav.agents.registry.AGENTS` or a factory
     ``(env, seed) -> Agent`` (picklable, e.g. a module-level class, when ``workers > 1``).
-    ``task`` is a nav_maze stage; ``task_kwargs`` go to :func:`mjnav.suite.load` (e.g.
-    ``image_size``, ``episode_steps``, ``apple_prob``; not map_set, map_id, train_map_ids or
-    random, which this function sets).  ``out_dir`` receives ``config.json``, ``episodes.jsonl``
+    ``task`` is a :class:`~mjnav.suite.TaskSpec` (``map_set`` may then be None) or a nav_maze
+    stage with ``task_kwargs``, the spec's other fields (e.g. ``image_size``, ``episode_steps``,
+    ``apple_prob``; not map_set, map_id, train_map_ids or random, which this function sets).
+    Each map's episodes run on ``task.on_map(map_id)``; config.json records every setting.  ``out_dir`` receives ``config.json``, ``episodes.jsonl``
     and ``summary.csv``; a rerun with the same configuration resumes, one with another
     configuration raises ValueError, and so does one of a checkpoint whose content changed,
     unless ``restart_if_agent_changed`` (the trainer's own evaluation of its latest checkpoint),
     which evaluates the new checkpoint from scratch.  ``progress`` shows a tqdm bar over
     episodes.  See the module docstring for seeding, file formats and metric definitions.
     """
-    map_ids, task_kwargs = _check(agent, task, map_set, map_ids, episodes, seed, workers,
-                                  task_kwargs)
-    config = {"agent": agent_label(agent), "task": task, "map_set": map_set, "map_ids": map_ids,
-              "episodes": int(episodes), "seed": int(seed), "task_kwargs": task_kwargs}
+    spec, map_set, map_ids = _check(agent, task, map_set, map_ids, episodes, seed, workers,
+                                    task_kwargs)
+    config = {"agent": agent_label(agent), "task": spec.stage, "map_set": map_set, "map_ids": map_ids,
+              "episodes": int(episodes), "seed": int(seed), "task_kwargs": _recorded_task_kwargs(spec)}
     checkpoint = _checkpoint_of(agent)
     if checkpoint is not None:
         config["agent_sha256"] = file_sha256(checkpoint)
-    _try_first_map(agent, task, map_set, map_ids[0], task_kwargs, seed)
+    _try_first_map(agent, spec, map_set, map_ids[0], seed)
     out = Path(out_dir)
     with DirectoryLock(out, f"evaluate {config['agent']}"):
         _check_resumable(out, config, restart_if_agent_changed)
@@ -497,7 +493,7 @@ def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], 
             built_from = agent
             if checkpoint is not None:
                 built_from = _snapshot(checkpoint, out / SNAPSHOT_FILE, config["agent_sha256"])
-            job = _Job(built_from, config["agent"], task, map_set, task_kwargs, int(seed))
+            job = _Job(built_from, config["agent"], spec, map_set, int(seed))
             records += _run_and_append(job, pending, workers, out / EPISODES_FILE,
                                        total=len(map_ids) * episodes, progress=progress)
         rows = summarize_records(records)
@@ -505,13 +501,12 @@ def evaluate(agent: AgentSpec, task: str, map_set: str, map_ids: Sequence[int], 
     return rows
 
 
-def _try_first_map(agent: AgentSpec, task: str, map_set: str, map_id: int, task_kwargs: dict,
-                   seed: int) -> None:
+def _try_first_map(agent: AgentSpec, spec: TaskSpec, map_set: str, map_id: int, seed: int) -> None:
     """Builds the first map's environment (and a named agent on it) here, so that a task
     argument the environment refuses (``goal_cell`` on a wall, ``image_size`` out of range, a
     checkpoint for another image size) is reported before any directory or worker exists.
     A factory is not built: it may have side effects of its own."""
-    job = _Job(agent, agent_label(agent), task, map_set, task_kwargs, seed)
+    job = _Job(agent, agent_label(agent), spec, map_set, seed)
     try:
         env = job.env_for(map_id)
         if isinstance(agent, str):
@@ -541,7 +536,7 @@ def _check_resumable(out: Path, config: dict, restart_if_agent_changed: bool = F
     config_path = out / CONFIG_FILE
     if config_path.exists():
         try:
-            existing = json.loads(config_path.read_text(encoding="utf-8"))
+            existing = _with_full_task_kwargs(json.loads(config_path.read_text(encoding="utf-8")))
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise ValueError(f"{config_path} is not valid JSON; remove it or use another out_dir") from None
         differ = [k for k in sorted(set(existing) | set(config)) if existing.get(k) != config.get(k)]
@@ -564,6 +559,20 @@ def _check_resumable(out: Path, config: dict, restart_if_agent_changed: bool = F
     elif read_records(out / EPISODES_FILE):
         raise ValueError(f"{out / EPISODES_FILE} holds episodes but {config_path} is missing; "
                          "use another out_dir")
+
+
+def _with_full_task_kwargs(config: dict) -> dict:
+    """``config`` with every task setting in ``task_kwargs``, as this version records them.
+
+    Earlier versions recorded only the settings given; reading those through the task's spec
+    names the defaults too, so an unchanged evaluation still resumes.
+    """
+    try:
+        spec = TaskSpec.on_maps(config["task"], config["map_ids"][:1], map_set=config["map_set"],
+                                **config["task_kwargs"])
+    except (KeyError, IndexError, TypeError, ValueError):
+        return config  # Not one we can read: compared as it is, and refused if it differs.
+    return {**config, "task_kwargs": _recorded_task_kwargs(spec)}
 
 
 def _snapshot(checkpoint: str, target: Path, sha256: str) -> str:

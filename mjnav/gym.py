@@ -63,6 +63,7 @@ from dm_env import specs
 from gymnasium import spaces
 
 from mjnav import suite
+from mjnav.checks import check_int
 from mjnav.suite import nav_maze
 
 __all__ = ["DEPTH_STEP", "ENV_IDS", "OBSERVATION_MODES", "NavMazeEnv", "depth_to_uint8", "env_id",
@@ -116,9 +117,7 @@ class NavMazeEnv(gymnasium.Env):
             raise ValueError(f"render_mode={render_mode!r} is not supported; allowed: None, "
                              + ", ".join(map(repr, self.metadata["render_modes"])))
         low, high = nav_maze.MIN_IMAGE_SIZE, nav_maze.MAX_IMAGE_SIZE
-        if isinstance(render_size, bool) or not isinstance(render_size, (int, np.integer)) or \
-                not low <= render_size <= high:
-            raise ValueError(f"render_size must be an int in [{low}, {high}], got {render_size!r}")
+        render_size = check_int("render_size", render_size, low, high)
         if not isinstance(observation, str) or observation not in OBSERVATION_MODES:
             raise ValueError(f"observation={observation!r} is not supported; allowed: "
                              + ", ".join(map(repr, OBSERVATION_MODES)))

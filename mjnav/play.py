@@ -61,7 +61,7 @@ import mujoco
 import numpy as np
 
 from mjnav._gl import RenderError, require_backend
-from mjnav.checks import check_int
+from mjnav.checks import check_int, check_number
 from mjnav.suite import nav_maze
 from mjnav.video import MAX_SIZE, MIN_SIZE, compose_frame
 
@@ -388,8 +388,8 @@ def play(env: dm_env.Environment, keys: Iterable[Iterable[int]] | None = None,
     size = check_int("size", size, MIN_SIZE, MAX_SIZE)
     if fps is None:
         fps = 1.0 / env.control_timestep()
-    elif isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= MAX_FPS:
-        raise ValueError(f"fps must be a number in (0, {MAX_FPS:g}], got {fps!r}")
+    else:
+        fps = check_number("fps", fps, 0.0, MAX_FPS, low_open=True)
     game = _Game(env)
     window = _Window(size, game.title())
     try:

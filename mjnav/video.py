@@ -23,7 +23,7 @@ import dm_env
 import numpy as np
 
 from mjnav.agents.base import Agent
-from mjnav.checks import check_int
+from mjnav.checks import check_int, check_number
 from mjnav.world.geometry import GEOMETRY
 from mjnav.suite import nav_maze
 
@@ -246,8 +246,7 @@ def record_episode(env: dm_env.Environment, policy: Policy, steps: int, out_path
     size = check_int("size", size, MIN_SIZE, MAX_SIZE)
     if ext == ".mp4" and size % 2:
         raise ValueError(f"size={size} is odd; H.264 (.mp4) needs an even frame height")
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= 120:
-        raise ValueError(f"fps must be a number in (0, 120], got {fps!r}")
+    fps = check_number("fps", fps, 0.0, 120.0, low_open=True)
     act = policy.act if hasattr(policy, "act") else policy
     if not callable(act):
         raise ValueError(f"policy must be an Agent (reset/act) or a callable, got {policy!r}")

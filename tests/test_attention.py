@@ -11,6 +11,7 @@ import torch.nn.functional as F
 
 from mjnav import attention
 from mjnav.agents.nav_a3c import NavA3C, NavA3CConfig, depth_crop_for
+from mjnav.suite import TaskSpec
 from mjnav.train import A3CConfig, save_checkpoint
 from mjnav.train.optim import make_optimizer
 
@@ -141,7 +142,7 @@ def test_make_strip_layout():
 
 
 def test_attention_strip_plays_a_checkpoint(tmp_path):
-    config = A3CConfig(image_size=32, workers=1, task_kwargs={"episode_steps": 12})
+    config = A3CConfig(task=TaskSpec(image_size=32, episode_steps=12), workers=1)
     torch.manual_seed(0)
     model = NavA3C(config.net)
     path = tmp_path / "checkpoint.pt"

@@ -285,10 +285,11 @@ def _save_tiny_checkpoint(path, seed):
 
     from mjnav.agents.nav_a3c import NavA3C
     from mjnav.train.checkpoint import save_checkpoint
+    from mjnav.suite import TaskSpec
     from mjnav.train.config import A3CConfig
     from mjnav.train.optim import make_optimizer
 
-    config = A3CConfig(image_size=32, workers=1)
+    config = A3CConfig(task=TaskSpec(image_size=32), workers=1)
     torch.manual_seed(seed)
     model = NavA3C(config.net)
     save_checkpoint(path, config, model, make_optimizer(config, model.parameters()), 0, {}, {})
@@ -394,7 +395,9 @@ def test_cli_eval_sets_and_records_the_task(tmp_path, capsys):
     recorded = json.loads((out / CONFIG_FILE).read_text())["task_kwargs"]
     assert recorded == {"image_size": 16, "episode_steps": 60, "apple_prob": 0.0,
                         "random_textures": False, "action_set": "mirowski8",
-                        "goal_cell": [1, 7], "spawn_cell": [1, 5]}
+                        "goal_cell": [1, 7], "spawn_cell": [1, 5], "maze": None,
+                        "maze_variations": None, "control_timestep": None,
+                        "privileged_observations": [], "top_down_size": None}
     (record,) = read_records(out / EPISODES_FILE)
     assert record["goal_cell"] == [1, 7] and record["spawn_cell"] == [1, 5]
     assert record["apples"] == 0 and record["goals"] >= 1  # The oracle walks 2 cells to the goal.

@@ -79,7 +79,7 @@ def test_paper_grid():
     for t in static:
         (ev,) = t.evals
         assert (ev.stage, ev.map_ids, ev.study) == (t.train.stage, t.train.map_ids, "stages")
-        assert ev.episodes == 100 and ev.kwargs()["apple_prob"] == 0.0
+        assert ev.episodes == 100 and ev.task_spec().apple_prob == 0.0
         assert t.train.steps == 10_000_000 and t.train.workers == 16 and t.cpus == 17
 
     # The random-map models: K = 1, 10, 100, 500 and the merged 1000-map one.
@@ -90,7 +90,7 @@ def test_paper_grid():
         assert t.train.map_ids == tuple(range(1, k + 1))
         unseen = [e for e in t.evals if e.study == "unseen"]
         assert len(unseen) == 4
-        assert {(e.kwargs()["random_textures"], e.kwargs()["apple_prob"]) for e in unseen} == {
+        assert {(e.task_spec().random_textures, e.task_spec().apple_prob) for e in unseen} == {
             (True, 0.0), (True, 0.25), (False, 0.0), (False, 0.25)}
         assert all(e.map_set == "09x09-testing" and e.map_ids == tuple(range(1, 101))
                    and e.stage == RANDOM_MAP_STAGE for e in unseen)
@@ -105,10 +105,10 @@ def test_paper_grid():
         map_id, left, right = cells[name]
         assert e.map_set == "09x09-planning" and e.map_ids == (map_id,)
         assert e.stage == "static_goal_static_spawn_static_map"
-        assert tuple(e.kwargs()["goal_cell"]) == (left if side == "left" else right)
+        assert tuple(e.task_spec().goal_cell) == (left if side == "left" else right)
         maze = maps.load("09x09-planning", map_id)
         spawn_col = maze.spawn_cells[0][1]
-        goal_col = e.kwargs()["goal_cell"][1]
+        goal_col = e.task_spec().goal_cell[1]
         assert (goal_col < spawn_col) if side == "left" else (goal_col > spawn_col)
     assert [a.label for a in merged.attention] == ["stage5-1000-on-589"]
     (static_127,) = [t for t in static if t.train.stage == STAGES[0] and t.train.map_ids == (127,)]

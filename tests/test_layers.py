@@ -29,7 +29,7 @@ def _lint_copy(tmp_path: Path, edit=None) -> subprocess.CompletedProcess:
 def test_the_layers_hold(tmp_path):
     result = _lint_copy(tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "4 kept, 0 broken" in result.stdout
+    assert "5 kept, 0 broken" in result.stdout
 
 
 def test_an_import_that_climbs_a_layer_breaks_the_contract(tmp_path):

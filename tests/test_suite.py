@@ -408,7 +408,7 @@ def test_a_closed_environment_says_so():
 def test_bad_random_map_kwargs():
     with pytest.raises(ValueError, match="map id 0 is not in map set"):
         suite.load("nav_maze", STAGES[4], {"train_map_ids": [1, 0]})
-    with pytest.raises(ValueError, match="train_map_ids must be a list of map ids, got 5"):
+    with pytest.raises(ValueError, match="train_map_ids must be a list of ints >= 0, got 5"):
         suite.load("nav_maze", STAGES[4], {"train_map_ids": 5})
     with pytest.raises(ValueError, match="goal_cell applies only to stages where it is static"):
         suite.load("nav_maze", STAGES[2], {"goal_cell": (1, 1)})
@@ -536,9 +536,9 @@ def test_control_timestep_scales_the_step_and_the_default_is_unchanged():
 
 @pytest.mark.parametrize("task_kwargs, environment_kwargs, message", [
     ({"control_timestep": 0.025}, None, "control_timestep=0.025 s is not a whole number of 0.01 s"),
-    ({"control_timestep": 0}, None, "control_timestep must be a number of seconds in \\(0, 1.0\\]"),
-    ({"control_timestep": "fast"}, None, "control_timestep must be a number of seconds"),
-    ({}, {"n_substeps": 4}, "unknown environment_kwargs \\['n_substeps'\\]; allowed .*: control_timestep, "
+    ({"control_timestep": 0}, None, "control_timestep \\(seconds\\) must be a number in \\(0, 1\\]"),
+    ({"control_timestep": "fast"}, None, "control_timestep \\(seconds\\) must be a number"),
+    ({}, {"n_substeps": 4}, "unknown environment_kwargs .*\\['n_substeps'\\]; allowed: control_timestep, "
                              "flat_observation, legacy_step, n_sub_steps, time_limit"),
     ({"control_timestep": 0.04}, {"n_sub_steps": 4}, "the control rate is set twice"),
     ({}, ["n_sub_steps"], "environment_kwargs must be a dict"),

@@ -21,8 +21,8 @@ from mjnav.agents.nav_a3c import (LoopClosureTracker, NavA3C, NavA3CConfig, loop
 from mjnav.agents.nav_a3c_agent import (CHECKPOINT_FORMAT, NavA3CAgent, is_checkpoint_path,
                                         resolve_checkpoint_path)
 from mjnav.suite.nav_maze import StepEvents
-from mjnav.train import (A3CConfig, CheckpointError, NonFiniteWeights, load_checkpoint, make_env,
-                         save_checkpoint, train)
+from mjnav.suite import TaskSpec
+from mjnav.train import A3CConfig, CheckpointError, NonFiniteWeights, load_checkpoint, save_checkpoint, train
 from mjnav.train.checkpoint import _clone_state, restore_training_state
 from mjnav.train.learner import apply_gradients, gae_returns, learn
 from mjnav.train.optim import SharedAdam, SharedRMSprop
@@ -39,8 +39,8 @@ TINY = {"maze": CORRIDOR, "episode_steps": 100}
 
 
 def tiny_config(**kw) -> A3CConfig:
-    base = dict(task=STAGE, image_size=32, workers=1, envs_per_worker=2, total_steps=300,
-                task_kwargs=dict(TINY), log_interval_s=1.0, eval_episodes=0)
+    base = dict(task=TaskSpec(STAGE, image_size=32, **TINY), workers=1, envs_per_worker=2,
+                total_steps=300, log_interval_s=1.0, eval_episodes=0)
     base.update(kw)
     return A3CConfig(**base)
 
@@ -89,7 +89,7 @@ class ScriptedEnv(dm_env.Environment):
 
 def constant_value_model(c: float, image_size: int = 32) -> NavA3C:
     """A NavA3C whose value head outputs ``c`` for every input."""
-    model = NavA3C(A3CConfig(image_size=image_size).net)
+    model = NavA3C(NavA3CConfig(image_size=image_size))
     with torch.no_grad():
         model.value.weight.zero_()
         model.value.bias.fill_(c)
@@ -150,7 +150,7 @@ def test_gae_hand_computed_and_lambda_one_is_n_step():
 @pytest.mark.parametrize("velocity_input", [False, True])
 def test_policy_step_matches_model_step(velocity_input):
     torch.manual_seed(0)
-    model = NavA3C(A3CConfig(image_size=32, net=NavA3CConfig(velocity_input=velocity_input)).net)
+    model = NavA3C(A3CConfig(task=TaskSpec(image_size=32), net=NavA3CConfig(velocity_input=velocity_input)).net)
     state = tuple(torch.randn(s.shape) for s in model.initial_state(3))
     rgb = np.random.default_rng(0).integers(0, 256, (3, 32, 32, 3), dtype=np.uint8)
     prev_action, prev_reward = np.array([-1, 2, 0]), np.array([0.7, 10.0, -0.2], np.float32)
@@ -216,8 +216,15 @@ def test_depth_crop_scales_with_image_size():
 
     assert depth_crop_for(84) == (32, 52, 2, 82) == NavA3CConfig().depth_crop
     assert depth_crop_for(32) == (12, 20, 0, 32)
-    cfg = A3CConfig(image_size=42)
+    cfg = A3CConfig(task=TaskSpec(image_size=42, action_set="mirowski8"))   # net fitted to the task's specs
     assert cfg.net.image_size == 42 and cfg.net.depth_crop == depth_crop_for(42)
+    assert cfg.net.num_actions == 8
+    env = cfg.task.load(0)
+    try:  # The specs the config was fitted to are the environment's own.
+        assert env.observation_spec() == cfg.task.observation_spec()
+        assert env.action_spec() == cfg.task.action_spec()
+    finally:
+        env.close()
     out = NavA3C(cfg.net)(torch.zeros(1, 1, 42, 42, 3, dtype=torch.uint8), torch.zeros(1, 1),
                           torch.zeros(1, 1), NavA3C(cfg.net).initial_state(1))
     assert out.depth1_logits.shape == (1, 1, 64, 8)
@@ -226,7 +233,7 @@ def test_depth_crop_scales_with_image_size():
 # --- gradients and the shared optimizers -------------------------------------------------------
 
 def test_apply_gradients_hands_over_fresh_grads_every_update():
-    cfg = A3CConfig(image_size=32).net
+    cfg = NavA3CConfig(image_size=32)
     local, shared = NavA3C(cfg), NavA3C(cfg)
     x = (torch.randint(0, 255, (2, 1, 32, 32, 3), dtype=torch.uint8), torch.zeros(2, 1), torch.zeros(2, 1))
     for scale in (1.0, -3.0):
@@ -373,7 +380,7 @@ def test_bad_checkpoints_give_clear_errors(saved_checkpoint, tmp_path):
         load_checkpoint(wrong)
     # A checkpoint of another architecture than the one expected.
     with pytest.raises(CheckpointError, match=r"checkpoint.pt: wrong architecture: image_size"):
-        load_checkpoint(path, expected=A3CConfig(image_size=84).net)
+        load_checkpoint(path, expected=A3CConfig(task=TaskSpec(image_size=84)).net)
     raw = torch.load(path, weights_only=True)
     raw["global_step"] = "many"
     torch.save(raw, tmp_path / "step.pt")
@@ -395,7 +402,7 @@ def test_nan_weights_are_never_saved_and_never_loaded(saved_checkpoint, tmp_path
     torch.save(raw, nan)
     with pytest.raises(CheckpointError, match=r"nan.pt: its weights are not finite .*policy.weight"):
         load_checkpoint(nan)
-    env = make_env(config, seed=0)
+    env = config.task.load(0)
     try:
         with pytest.raises(CheckpointError, match=r"nan.pt: its weights are not finite"):
             NavA3CAgent(nan, env)                                   # what `mjnav eval` builds
@@ -474,7 +481,7 @@ def test_crash_restart_checkpoint_and_resume(tmp_path, monkeypatch, capfd):
     assert json.loads((run / "config.json").read_text())["total_steps"] == 600
 
     # The trained checkpoint drives an Agent; a mismatched env is refused clearly.
-    env = make_env(config, seed=5)
+    env = config.task.load(5)
     try:
         agent = NavA3CAgent(run, env, seed=1)                     # the run directory works too
         ts = env.reset()
@@ -485,7 +492,7 @@ def test_crash_restart_checkpoint_and_resume(tmp_path, monkeypatch, capfd):
             ts = env.step(np.int32(action))
     finally:
         env.close()
-    big = make_env(dataclasses.replace(config, image_size=40), seed=0)
+    big = config.task.replace(image_size=40).load(0)
     try:
         with pytest.raises(ValueError, match="expects 32x32 RGB but the environment gives 40x40"):
             NavA3CAgent(run / "checkpoint.pt", big)
@@ -608,22 +615,23 @@ def test_train_argument_parsing(tmp_path):
                 "--steps", "2e6", "--workers", "2", "--lr", "1e-4", "--net", "depth2=false",
                 "--image-size", "64", "--optimizer", "rmsprop", "--envs-per-worker", "4",
                 "--gae-lambda", "1", "--entropy-coef", "0.02", "--set", "depth1_coef=33")
-    assert cfg.train_map_ids == [1, 5, 9, 10, 11, 12] and cfg.total_steps == 2_000_000
+    assert cfg.task.train_map_ids == (1, 5, 9, 10, 11, 12) and cfg.total_steps == 2_000_000
     assert cfg.workers == 2 and cfg.lr == 1e-4 and cfg.optimizer == "rmsprop"
     assert cfg.envs_per_worker == 4 and cfg.gae_lambda == 1.0 and cfg.entropy_coef == 0.02
     assert cfg.depth1_coef == 33.0
     assert cfg.net.depth2 is False and cfg.net.image_size == 64
-    assert parse("--task", STAGE, "--map", "130").map_id == 130
+    assert parse("--task", STAGE, "--map", "130").task.map_id == 130
+    assert parse("--task", STAGE, "--episode-steps", "50").task.episode_steps == 50
     paper = parse("--task", STAGE, "--config", "paper")
     assert (paper.lr, paper.gae_lambda, paper.reward_scale, paper.entropy_coef, paper.depth1_coef,
             paper.envs_per_worker, paper.net.reward_input_scale) == (1e-4, 1.0, 1.0, 1e-3, 33.0, 1, 1.0)
     assert parse("--task", STAGE, "--config", "paper", "--lr", "3e-4").lr == 3e-4   # options win
     for bad, match in (((), "--task is required"),
-                       (("--task", "nope"), "unknown task"),
+                       (("--task", "nope"), "unknown nav_maze task"),
                        (("--task", "random_goal_random_spawn_random_map", "--map", "3"), "--map applies"),
                        (("--task", STAGE, "--train-maps", "1-3"), "random-map stage only"),
                        (("--task", "random_goal_random_spawn_random_map", "--train-maps", "5-1"), "bad map id range"),
-                       (("--task", STAGE, "--lr", "-1"), "lr must be a positive"),
+                       (("--task", STAGE, "--lr", "-1"), "lr must be a number > 0"),
                        (("--task", STAGE, "--workers", "0"), "workers must be an int >= 1"),
                        (("--task", STAGE, "--envs-per-worker", "0"), "envs_per_worker must be an int >= 1"),
                        (("--task", STAGE, "--gae-lambda", "1.5"), r"gae_lambda must be a number in \[0, 1\]"),
@@ -634,12 +642,26 @@ def test_train_argument_parsing(tmp_path):
                        (("--task", STAGE, "--maze", str(tmp_path / "none.txt")), "cannot read --maze")):
         with pytest.raises(ValueError, match=match):
             parse(*bad)
-    with pytest.raises(ValueError, match="task_kwargs"):
-        A3CConfig(task_kwargs={"random": 3})
-    with pytest.raises(ValueError, match="unknown task_kwargs"):
-        A3CConfig(task_kwargs={"colour": 3})
-    cfg = A3CConfig(task_kwargs={"episode_steps": 50})
+    with pytest.raises(ValueError, match=r"unknown task spec fields \['colour'\]"):
+        A3CConfig(task={"colour": 3})
+    with pytest.raises(ValueError, match="task must be a mjnav.suite.TaskSpec"):
+        A3CConfig(task=3)
+    cfg = A3CConfig(task=TaskSpec(episode_steps=50))
     assert A3CConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+def test_version_1_configs_are_read_as_their_task():
+    """config.json files from before TaskSpec (the task's fields flat) still load and resume."""
+    v1 = {"task": "random_goal_random_spawn_random_map", "map_set": "09x09-training", "map_id": 127,
+          "train_map_ids": [1, 2, 3], "apple_prob": 0.5, "image_size": 32,
+          "task_kwargs": {"episode_steps": 60}, "workers": 1, "net": {"image_size": 32}}
+    cfg = A3CConfig.from_dict(v1)
+    assert cfg.task == TaskSpec("random_goal_random_spawn_random_map", train_map_ids=(1, 2, 3),
+                                apple_prob=0.5, image_size=32, episode_steps=60)
+    assert cfg.lr_schedule == "constant"       # version 1 without the key predates the schedule
+    assert cfg.to_dict()["config_version"] == 2 and A3CConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="config_version 7 is not one this mjnav reads"):
+        A3CConfig.from_dict({**cfg.to_dict(), "config_version": 7})
 
 
 def test_is_checkpoint_path(tmp_path):
@@ -656,11 +678,11 @@ def test_short_training_beats_random(tmp_path):
     from mjnav.agents.base import RandomAgent
 
     episodes = 10
-    config = tiny_config(workers=2, total_steps=30_000, eval_episodes=episodes,
-                         log_interval_s=5.0, task_kwargs={"maze": CORRIDOR, "episode_steps": 200})
+    config = tiny_config(workers=2, total_steps=30_000, eval_episodes=episodes, log_interval_s=5.0,
+                         task=TaskSpec(STAGE, image_size=32, maze=CORRIDOR, episode_steps=200))
     summary = train(config, tmp_path / "run", show_progress=False)
     trained = summary["eval"]["reward"]
-    env = make_env(config, seed=123)
+    env = config.task.load(123)
     try:
         agent, rewards = RandomAgent(env, seed=0), []
         for _ in range(episodes):

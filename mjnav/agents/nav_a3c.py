@@ -166,6 +166,11 @@ class NavA3CConfig:
     velocity_input: bool = False
 
     def __post_init__(self):
+        smallest = self.conv1_kernel + (self.conv2_kernel - 1) * self.conv1_stride
+        if self.image_size < smallest:  # conv2 needs conv1's output to span its kernel.
+            raise ValueError(f"image_size={self.image_size} is too small for NavA3C's encoder "
+                             f"(conv {self.conv1_kernel}/{self.conv1_stride} then "
+                             f"{self.conv2_kernel}/{self.conv2_stride}); at least {smallest}")
         self.depth_grid = tuple(int(v) for v in self.depth_grid)
         if self.depth_crop is None:
             self.depth_crop = depth_crop_for(self.image_size, self.depth_grid)
@@ -219,6 +224,26 @@ class NavA3CConfig:
         if unknown:
             raise ValueError(f"unknown NavA3CConfig keys: {sorted(unknown)}")
         return cls(**d)
+
+
+def fit_to_specs(config: NavA3CConfig, observation_spec: dict, action_spec) -> NavA3CConfig:
+    """``config`` with the image size and action count of an environment's specs.
+
+    Pass ``env.observation_spec()`` and ``env.action_spec()`` (or a
+    :class:`~mjnav.suite.TaskSpec`'s, which are the same without building the environment).
+    A depth crop that follows :func:`depth_crop_for`'s rule for the old size follows it for the
+    new one; a hand-set crop is kept (and checked against the new size).
+    """
+    rgb = observation_spec["rgb"].shape
+    if len(rgb) != 3 or rgb[0] != rgb[1] or rgb[2] != 3:
+        raise ValueError(f"NavA3C needs square RGB observations, got an rgb spec of shape {rgb}")
+    image_size, num_actions = int(rgb[0]), int(action_spec.num_values)
+    if (image_size, num_actions) == (config.image_size, config.num_actions):
+        return config
+    crop = config.depth_crop
+    if crop == depth_crop_for(config.image_size, config.depth_grid):
+        crop = depth_crop_for(image_size, config.depth_grid)
+    return dataclasses.replace(config, image_size=image_size, num_actions=num_actions, depth_crop=crop)
 
 
 # ----------------------------------------------------------------------------------------------

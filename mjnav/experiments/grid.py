@@ -40,20 +40,21 @@ class TrainSpec:
     a3c: tuple = ()             # Further A3CConfig fields, as sorted (name, value) pairs.
     config: str = "mjnav"       # The named A3C config under those fields.
 
+    def task_spec(self):
+        """The :class:`~mjnav.suite.TaskSpec` this run trains on."""
+        from mjnav.suite import TaskSpec
+
+        return TaskSpec.on_maps(self.stage, self.map_ids, map_set=self.map_set,
+                                image_size=self.image_size, episode_steps=self.episode_steps,
+                                apple_prob=self.apple_prob, random_textures=self.random_textures)
+
     def a3c_config(self):
         """The :class:`~mjnav.train.A3CConfig` of this run (validates it)."""
         from mjnav.train import A3CConfig, named_config
 
         d = named_config(self.config)
-        d |= {"task": self.stage, "map_set": self.map_set, "apple_prob": self.apple_prob,
-              "image_size": self.image_size, "total_steps": self.steps, "workers": self.workers,
-              "seed": self.seed, "eval_episodes": 0,
-              "task_kwargs": {"episode_steps": self.episode_steps,
-                              "random_textures": self.random_textures}}
-        if self.stage == RANDOM_MAP_STAGE:
-            d["train_map_ids"] = list(self.map_ids)
-        else:
-            d["map_id"] = self.map_ids[0]
+        d |= {"task": self.task_spec().to_dict(), "total_steps": self.steps,
+              "workers": self.workers, "seed": self.seed, "eval_episodes": 0}
         for key, value in self.a3c:
             if key == "net" and isinstance(value, tuple):
                 d["net"] = {**d.get("net", {}), **dict(value)}
@@ -76,9 +77,12 @@ class EvalSpec:
     planning_map: str | None = None
     planning_side: str | None = None
 
-    def kwargs(self) -> dict:
-        """``task_kwargs`` as the dict that evaluate() takes."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in self.task_kwargs}
+    def task_spec(self):
+        """The :class:`~mjnav.suite.TaskSpec` evaluated, on the first of ``map_ids``."""
+        from mjnav.suite import TaskSpec
+
+        return TaskSpec.on_maps(self.stage, self.map_ids[:1], map_set=self.map_set,
+                                **dict(self.task_kwargs))
 
 
 @dataclass(frozen=True)

@@ -11,13 +11,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable
 
+from mjnav.checks import check_bool, check_choice, check_int, check_number
+from mjnav.suite import TaskSpec, nav_maze
 from mjnav.world import maps
 
 
 LEARNER = "nav_a3c"
-STAGES = ("static_goal_static_spawn_static_map", "static_goal_random_spawn_static_map",
-          "random_goal_static_spawn_static_map", "random_goal_random_spawn_static_map",
-          "random_goal_random_spawn_random_map")  # The paper's stages 1-5, in its order.
+STAGES = tuple(nav_maze.STAGES)  # The paper's stages 1-5, in its order (section 4).
 RANDOM_MAP_STAGE = STAGES[4]
 PLANNING_STAGE = STAGES[0]  # Static goal (the branch's cell), static spawn, one planning map.
 STUDIES = ("stages", "unseen", "planning", "attention")
@@ -26,8 +26,7 @@ SIDES = ("left", "right")
 # Preset keys that only steer execution: changing them does not make another study.
 EXECUTION_KEYS = ("name", "description", "max_retries")
 # A3CConfig fields that the suite sets itself, so a preset's [train.a3c] may not.
-OWN_A3C_FIELDS = ("task", "map_set", "map_id", "train_map_ids", "apple_prob", "image_size",
-                  "task_kwargs", "total_steps", "workers", "seed", "eval_episodes")
+OWN_A3C_FIELDS = ("task", "total_steps", "workers", "seed", "eval_episodes")
 
 
 @dataclass(frozen=True)
@@ -162,10 +161,12 @@ class _Table:
             if default is _MISSING:
                 raise ValueError(f"{self.where}: missing key {key!r}")
             return default
+        name = f"{self.where}.{key}"
         try:
-            return check(self.table[key])
+            return check(name, self.table[key])
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"{self.where}.{key}: {exc}") from None
+            message = str(exc)
+            raise ValueError(message if name in message else f"{name}: {message}") from None
 
     def sub(self, key: str, optional: bool = False):
         self.used.add(key)
@@ -181,76 +182,65 @@ class _Table:
             raise ValueError(f"{self.where}: unknown keys {unknown}; known: {sorted(self.used)}")
 
 
+# Value checks of preset keys: each takes the key's dotted name and its TOML value.
 def _int(low: int = 0, high: int | None = None):
-    def check(v):
-        if isinstance(v, bool) or not isinstance(v, int) or v < low or (high is not None and v > high):
-            bound = f">= {low}" if high is None else f"in {low}..{high}"
-            raise ValueError(f"expected an int {bound}, got {v!r}")
-        return int(v)
-    return check
+    return lambda name, v: check_int(name, v, low, high)
 
 
-def _prob(v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
-        raise ValueError(f"expected a number in [0, 1], got {v!r}")
-    return float(v)
+def _prob(name: str, v) -> float:
+    return check_number(name, v, 0.0, 1.0)
 
 
-def _bool(v) -> bool:
-    if not isinstance(v, bool):
-        raise ValueError(f"expected true or false, got {v!r}")
-    return v
+def _bool(name: str, v) -> bool:
+    return check_bool(name, v)
 
 
-def _str(v) -> str:
+def _str(name: str, v) -> str:
     if not isinstance(v, str):
-        raise ValueError(f"expected a string, got {v!r}")
+        raise ValueError(f"{name} must be a string, got {v!r}")
     return v
 
 
 def _list(item: Callable, allow_empty: bool = False):
-    def check(v):
+    def check(name: str, v):
         if not isinstance(v, list) or (not v and not allow_empty):
-            raise ValueError(f"expected a {'' if allow_empty else 'non-empty '}list, got {v!r}")
-        out = tuple(item(x) for x in v)
+            raise ValueError(f"{name} must be a {'' if allow_empty else 'non-empty '}list, got {v!r}")
+        out = tuple(item(f"{name}[{i}]", x) for i, x in enumerate(v))
         if len(set(out)) != len(out):
-            raise ValueError(f"duplicate entries in {v!r}")
+            raise ValueError(f"{name} has duplicate entries: {v!r}")
         return out
     return check
 
 
-def _map_set(v) -> str:
-    v = _str(v)
-    if v not in maps.map_sets():
-        raise ValueError(f"unknown map set {v!r}; available: {', '.join(maps.map_sets())}")
-    return v
+def _map_set(name: str, v) -> str:
+    return check_choice(f"map set for {name},", _str(name, v), maps.map_sets())
 
 
-def _stage(v) -> str:
+def _stage(name: str, v) -> str:
     """A stage as its number 1-5 or its name."""
     if isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= len(STAGES):
         return STAGES[v - 1]
     if isinstance(v, str) and v in STAGES:
         return v
-    raise ValueError(f"expected a stage 1-5 or one of {', '.join(STAGES)}; got {v!r}")
+    raise ValueError(f"{name} must be a stage 1-5 or one of {', '.join(STAGES)}; got {v!r}")
 
 
-def _ids(v) -> tuple[int, ...]:
+def _ids(name: str, v) -> tuple[int, ...]:
     """Map ids as a list of ints or a string like ``"1-100"`` / ``"1-10,20"``."""
     if isinstance(v, str):
         return tuple(maps.parse_ids(v))
-    return _list(_int(0))(v)
+    return _list(_int(0))(name, v)
 
 
-def _cell(v) -> tuple[int, int]:
+def _cell(name: str, v) -> tuple[int, int]:
     if not isinstance(v, list) or len(v) != 2:
-        raise ValueError(f"expected a [row, col] cell, got {v!r}")
-    return tuple(_int(0)(x) for x in v)
+        raise ValueError(f"{name} must be a [row, col] cell, got {v!r}")
+    return tuple(check_int(f"{name}[{i}]", x, 0) for i, x in enumerate(v))
 
 
-def _tables(v) -> list:
+def _tables(name: str, v) -> list:
     if not isinstance(v, list) or not v or not all(isinstance(x, dict) for x in v):
-        raise ValueError(f"expected one or more [[tables]], got {v!r}")
+        raise ValueError(f"{name} must be one or more [[tables]], got {v!r}")
     return v
 
 
@@ -294,17 +284,17 @@ def _parse_train(t: _Table, where: str) -> TrainSettings:
                              f"{', '.join(sorted(known - set(OWN_A3C_FIELDS)))}")
     settings = TrainSettings(
         steps=steps, random_map_steps=t.get("random_map_steps", _int(1), steps),
-        apple_prob=t.get("apple_prob", _prob, 0.25),
+        apple_prob=t.get("apple_prob", _prob, TaskSpec.apple_prob),
         random_textures=t.get("random_textures", _bool, True),
         a3c=frozen(a3c_table), config=t.get("config", _named_config, "mjnav"))
     t.done()
     return settings
 
 
-def _named_config(v) -> str:
+def _named_config(name: str, v) -> str:
     from mjnav.train import named_config
 
-    named_config(_str(v))  # ValueError naming the allowed configs.
+    named_config(_str(name, v))  # ValueError naming the allowed configs.
     return v
 
 
@@ -413,8 +403,9 @@ def parse_preset(text: str, name: str = "<preset>") -> Preset:
         name=t.get("name", _str, Path(name).stem), description=t.get("description", _str, ""),
         agent=agent, baselines=t.get("baselines", _list(_str, allow_empty=True), ()),
         seeds=t.get("seeds", _list(_int(0)), (0,)),
-        image_size=t.get("image_size", _int(8, 1024), 84),
-        episode_steps=t.get("episode_steps", _int(1), 1200),
+        image_size=t.get("image_size", _int(nav_maze.MIN_IMAGE_SIZE, nav_maze.MAX_IMAGE_SIZE),
+                         TaskSpec.image_size),
+        episode_steps=t.get("episode_steps", _int(1), TaskSpec.episode_steps),
         workers=t.get("workers", _int(1), 1), max_retries=t.get("max_retries", _int(0), 1),
         train=train, eval=eval_settings, source=text, **studies)
     t.done()

@@ -58,7 +58,7 @@ def train_model(spec: TrainSpec, out_dir) -> Path:
 
 def result_rows(trial: Trial, spec: EvalSpec, rows: Sequence[dict]) -> list[dict]:
     """evaluate()'s summary rows with the trial's and evaluation's tags (:data:`ROW_COLUMNS`)."""
-    kw = spec.kwargs()
+    kw = dict(spec.task_kwargs)
     cell = kw.get("goal_cell")
     tags = {"study": spec.study, "trial_id": trial.id, "eval_label": spec.label,
             "agent": trial.agent, "seed": trial.seed, "stage": stage_number(spec.stage),
@@ -123,10 +123,9 @@ def run_trial(trial: Trial, root, capture_output: bool = False) -> dict:
                                    for a in trial.attention]
             agent = functools.partial(nav_a3c_agent, str(ckpt.resolve()))
         for spec in trial.evals:
-            rows = evaluation.evaluate(agent, spec.stage, spec.map_set, list(spec.map_ids),
+            rows = evaluation.evaluate(agent, spec.task_spec(), spec.map_set, list(spec.map_ids),
                                        spec.episodes, folder / "eval" / spec.label,
-                                       seed=trial.seed, workers=trial.workers,
-                                       task_kwargs=spec.kwargs(), progress=False)
+                                       seed=trial.seed, workers=trial.workers, progress=False)
             result["rows"] += result_rows(trial, spec, rows)
         result["status"] = "done"
     except KeyboardInterrupt:

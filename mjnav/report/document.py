@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Sequence
 
 from mjnav import aggregates, experiments, paper
-from mjnav.experiments import (ATTENTION_FILE, LEARNER, PRESET_FILE, RANDOM_MAP_STAGE, STAGES,
+from mjnav.experiments import (ATTENTION_FILE, LEARNER, PRESET_FILE, STAGES,
                                SUMMARY_FILE, TRIALS_DIR)
 from mjnav.files import atomic_write_text
 from mjnav.report.figures import (FIG_STAGES, FIG_TRAINING, FIG_UNSEEN, STRIP_SCALE, figure_stages,
@@ -285,6 +285,7 @@ def _section_attention(res: Results, out: Path, figures: list[str], draw: bool) 
     if not draw:
         return lines + ["*Skipped: attention strips not drawn (--no-attention).*", ""]
     from mjnav import attention
+    from mjnav.suite import TaskSpec
 
     lines += ["Each strip: one episode of the trained agent (actions sampled, seed 0); top row "
               f"every {STRIP_EVERY}th frame, bottom row the frame times its attention map: the "
@@ -301,16 +302,12 @@ def _section_attention(res: Results, out: Path, figures: list[str], draw: bool) 
         if not ckpt.is_file():
             lines += [f"* {what}: *skipped, the checkpoint file is missing.*", ""]
             continue
-        kwargs = {"map_set": job["map_set"], "episode_steps": job["episode_steps"],
-                  "image_size": job["image_size"]}
-        if job["stage"] == RANDOM_MAP_STAGE:
-            kwargs["train_map_ids"] = [job["map_id"]]
-        else:
-            kwargs["map_id"] = job["map_id"]
+        task = TaskSpec.on_maps(job["stage"], [job["map_id"]], map_set=job["map_set"],
+                                episode_steps=job["episode_steps"], image_size=job["image_size"])
         steps = min(STRIP_STEPS, job["episode_steps"])
         every = STRIP_EVERY if steps >= 2 * STRIP_EVERY else max(1, steps // 8)
-        strip = attention.attention_strip(ckpt, job["stage"], kwargs, steps=steps, every=every,
-                                          seed=0, scale=STRIP_SCALE)
+        strip = attention.attention_strip(ckpt, task, steps=steps, every=every, seed=0,
+                                          scale=STRIP_SCALE)
         name = f"attention_{_slug(job['label'])}.png"
         figure_strip(strip, job, every, res.root / REPORT_DIR / name)
         figures.append(name)

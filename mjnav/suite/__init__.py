@@ -10,24 +10,27 @@ Domain ``nav_maze`` has one task per stage of the paper::
 (seed), ``apple_prob``, ``random_textures``, ``image_size``, ``episode_steps``, ``goal_cell``,
 ``spawn_cell``, ``action_set``, ``gl_context`` (a :class:`mjnav.world.render.SharedContext` for
 environments stepped together), ``control_timestep``, ``privileged_observations``,
-``top_down_size``; see :func:`mjnav.suite.nav_maze.build_environment`.  ``environment_kwargs``
-go to ``dm_control.rl.control.Environment`` (``time_limit``, ``n_sub_steps``, ...), overriding
-mjnav's defaults, as dm_control's suite passes them.
+``top_down_size``: the fields of :class:`TaskSpec` (``random`` and ``gl_context`` go to
+:meth:`TaskSpec.load`).  ``environment_kwargs`` go to ``dm_control.rl.control.Environment``
+(``time_limit``, ``n_sub_steps``, ...), overriding mjnav's defaults, as dm_control's suite
+passes them.  ``TaskSpec(stage, ...).load(seed)`` builds the same environment.
 """
 
 from __future__ import annotations
 
-import inspect
-
+from mjnav.checks import check_fields
 from mjnav.suite import nav_maze
+from mjnav.suite.spec import FIELDS, TaskSpec
 
 _DOMAINS = {"nav_maze": nav_maze}
 
 ALL_TASKS = tuple(("nav_maze", stage) for stage in nav_maze.STAGES)
 TASKS_BY_DOMAIN = {"nav_maze": tuple(nav_maze.STAGES)}
 
-_TASK_KWARGS = frozenset(inspect.signature(nav_maze.build_environment).parameters) - {
-    "stage_name", "environment_kwargs"}
+# The task_kwargs of load(): the spec's fields (the stage is the task name) and load()'s own.
+TASK_KWARGS = tuple(sorted((set(FIELDS) - {"stage"}) | {"random", "gl_context"}))
+
+__all__ = ["ALL_TASKS", "TASKS_BY_DOMAIN", "TASK_KWARGS", "TaskSpec", "load"]
 
 
 def load(domain_name: str, task_name: str, task_kwargs=None, environment_kwargs=None,
@@ -44,7 +47,6 @@ def load(domain_name: str, task_name: str, task_kwargs=None, environment_kwargs=
         raise ValueError(f"unknown task {task_name!r} in domain {domain_name!r}; "
                          f"tasks: {', '.join(TASKS_BY_DOMAIN[domain_name])}")
     task_kwargs = dict(task_kwargs or {})
-    unknown = sorted(set(task_kwargs) - _TASK_KWARGS)
-    if unknown:
-        raise ValueError(f"unknown task_kwargs {unknown}; allowed: {', '.join(sorted(_TASK_KWARGS))}")
-    return nav_maze.build_environment(task_name, environment_kwargs=environment_kwargs, **task_kwargs)
+    check_fields("task_kwargs", task_kwargs, TASK_KWARGS)
+    seed, gl_context = task_kwargs.pop("random", None), task_kwargs.pop("gl_context", None)
+    return TaskSpec(stage=task_name, **task_kwargs).load(seed, gl_context, environment_kwargs)

@@ -56,7 +56,7 @@ from mjnav.world import maps, mjcf, textures
 from mjnav.checks import check_int
 from mjnav.world.geometry import GEOMETRY
 from mjnav.world.maze import Cell, Maze
-from mjnav.world.render import Renderer, SharedContext
+from mjnav.world.render import Renderer
 
 DEFAULT_MAP_SET = "09x09-training"
 DEFAULT_MAP_ID = 127  # The first of the paper's ten static-map maps.
@@ -117,6 +117,33 @@ STAGES = {
 }
 
 
+def action_spec(num_actions: int) -> specs.DiscreteArray:
+    """The action spec of a task with ``num_actions`` discrete actions."""
+    return specs.DiscreteArray(num_actions, dtype=np.int32, name="action")
+
+
+def observation_spec(image_size: int, num_actions: int, maze_shape: tuple[int, int],
+                     privileged_observations: tuple[str, ...], top_down_size: int) -> dict[str, specs.Array]:
+    """The observation specs of a task with these settings (what its environment reports)."""
+    n = image_size
+    out = {
+        "rgb": specs.BoundedArray((n, n, 3), np.uint8, 0, 255, name="rgb"),
+        "depth": specs.Array((n, n), np.float32, name="depth"),
+        "prev_action": specs.BoundedArray((), np.int32, -1, num_actions - 1, name="prev_action"),
+        "prev_reward": specs.Array((), np.float32, name="prev_reward"),
+        "velocity": specs.Array((3,), np.float32, name="velocity"),
+        "position": specs.Array((2,), np.float32, name="position"),
+        "yaw": specs.Array((), np.float32, name="yaw"),
+        "goal_position": specs.Array((2,), np.float32, name="goal_position"),
+    }
+    if "layout" in privileged_observations:
+        out["layout"] = specs.BoundedArray(maze_shape, np.uint8, LAYOUT_FLOOR, LAYOUT_AGENT, name="layout")
+    if "top_down" in privileged_observations:
+        out["top_down"] = specs.BoundedArray((top_down_size, top_down_size, 3), np.uint8, 0, 255,
+                                             name="top_down")
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class StepEvents:
     """What happened during one agent step, for the metrics.
@@ -134,6 +161,11 @@ class StepEvents:
 
 class Physics(dm_mujoco.Physics):
     """Physics of a nav_maze model with the agent's derived quantities."""
+
+    @classmethod
+    def from_maze_model(cls, maze_model: mjcf.MazeModel) -> "Physics":
+        """The physics of a compiled maze model (one per environment: it owns the model's data)."""
+        return cls.from_model(wrapper.MjModel(maze_model.model))
 
     def agent_xy(self) -> np.ndarray:
         """World (x, y) of the agent in metres."""
@@ -168,7 +200,7 @@ class NavMaze(base.Task):
                  random_textures: bool, image_size: int, episode_steps: int,
                  goal_cell: Cell | None, spawn_cell: Cell | None,
                  privileged_observations: tuple[str, ...], top_down_size: int, random=None):
-        """Use :func:`build_environment`, which validates the arguments first.
+        """Use :meth:`mjnav.suite.TaskSpec.load`, which validates the arguments first.
 
         ``map_set`` is None for a hand-made maze; then ``map_ids`` is empty and ``map_id`` None.
         """
@@ -250,33 +282,12 @@ class NavMaze(base.Task):
     # ---- specs ----
     def action_spec(self, physics: Physics) -> specs.DiscreteArray:
         """One discrete action per step; see :data:`ACTION_SETS` for their meanings."""
-        return specs.DiscreteArray(len(self.action_names), dtype=np.int32, name="action")
+        return action_spec(len(self.action_names))
 
     def observation_spec(self, physics: Physics) -> dict[str, specs.Array]:
         """Specs of the observation dict; see the module docstring for what is privileged."""
-        n = self._image_size
-        return {
-            "rgb": specs.BoundedArray((n, n, 3), np.uint8, 0, 255, name="rgb"),
-            "depth": specs.Array((n, n), np.float32, name="depth"),
-            "prev_action": specs.BoundedArray((), np.int32, -1, len(self.action_names) - 1,
-                                              name="prev_action"),
-            "prev_reward": specs.Array((), np.float32, name="prev_reward"),
-            "velocity": specs.Array((3,), np.float32, name="velocity"),
-            "position": specs.Array((2,), np.float32, name="position"),
-            "yaw": specs.Array((), np.float32, name="yaw"),
-            "goal_position": specs.Array((2,), np.float32, name="goal_position"),
-            **self._privileged_specs(),
-        }
-
-    def _privileged_specs(self) -> dict[str, specs.Array]:
-        out = {}
-        if "layout" in self.privileged_observations:
-            out["layout"] = specs.BoundedArray(self._maze_model.shape, np.uint8, LAYOUT_FLOOR,
-                                               LAYOUT_AGENT, name="layout")
-        if "top_down" in self.privileged_observations:
-            n = self._top_down_size
-            out["top_down"] = specs.BoundedArray((n, n, 3), np.uint8, 0, 255, name="top_down")
-        return out
+        return observation_spec(self._image_size, len(self.action_names), self._maze_model.shape,
+                                self.privileged_observations, self._top_down_size)
 
     # ---- stepping ----
     def before_step(self, action, physics: Physics) -> None:
@@ -416,167 +427,3 @@ class Environment(control.Environment):
             self._closed = True
             self.task._renderer.close()
             super().close()
-
-
-def _check_cell(name: str, cell, maze: Maze) -> Cell | None:
-    if cell is None:
-        return None
-    try:
-        ok = len(cell) == 2 and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-                                    for v in cell)
-    except TypeError:
-        ok = False
-    if not ok:
-        raise ValueError(f"{name} must be a (row, col) pair of ints, got {cell!r}")
-    cell = (int(cell[0]), int(cell[1]))
-    if cell not in maze.reachable_cells:
-        raise ValueError(f"{name}={cell} is not an open cell reachable from the spawn of this map; "
-                         f"open cells: {list(maze.reachable_cells)}")
-    return cell
-
-
-def build_environment(stage_name: str, map_set: str = DEFAULT_MAP_SET, map_id: int = DEFAULT_MAP_ID,
-                      train_map_ids=None, maze: Maze | str | None = None, random=None, apple_prob: float = 0.25,
-                      random_textures: bool = True, image_size: int = 84, episode_steps: int = 1200,
-                      goal_cell: Cell | None = None, spawn_cell: Cell | None = None,
-                      action_set: str = "paper4", gl_context: SharedContext | None = None,
-                      control_timestep: float | None = None, privileged_observations=(),
-                      top_down_size: int | None = None, environment_kwargs=None) -> Environment:
-    """Validates every argument, then compiles the model and builds the environment.
-
-    ``map_id`` picks the map of the static-map stages; ``train_map_ids`` (default: the whole map
-    set) is the pool that the random-map stage draws a map from each episode.  ``maze`` (a
-    :class:`~mjnav.world.maze.Maze` or its entity text, at most ``mjcf.MAX_MAZE_SIDE`` cells a side)
-    replaces the map set on static-map stages, for hand-made mazes.  ``goal_cell`` and
-    ``spawn_cell`` override the map's ``G`` / ``P`` on stages where they are static.
-    ``gl_context`` (a :class:`~mjnav.world.render.SharedContext`) lets environments stepped by one
-    thread share one GL context, as a training worker's batch does.
-
-    ``control_timestep`` is the agent step in seconds, a whole number of 0.01 s physics steps
-    (default 0.08 s).  ``privileged_observations`` names extra observations from
-    :data:`PRIVILEGED_OBSERVATIONS` (``"layout"``, ``"top_down"``; see the module docstring), and
-    ``top_down_size`` the side of ``top_down`` (default :data:`TOP_DOWN_OBSERVATION_SIZE`).
-
-    ``environment_kwargs`` go to ``dm_control.rl.control.Environment`` as in dm_control's suite
-    (``time_limit``, ``n_sub_steps``, ``control_timestep``, ``flat_observation``,
-    ``legacy_step``), overriding mjnav's defaults; a control rate there replaces the default one,
-    and setting one both there and with the task's ``control_timestep`` is refused.
-    """
-    if stage_name not in STAGES:
-        raise ValueError(f"unknown nav_maze task {stage_name!r}; tasks: {', '.join(STAGES)}")
-    stage = STAGES[stage_name]
-    if action_set not in ACTION_SETS:
-        raise ValueError(f"unknown action_set {action_set!r}; allowed: {', '.join(ACTION_SETS)}")
-    if isinstance(apple_prob, (bool, np.bool_)) or not isinstance(apple_prob, (int, float, np.integer, np.floating)) \
-            or not 0 <= apple_prob <= 1:
-        raise ValueError(f"apple_prob must be a number in [0, 1], got {apple_prob!r}")
-    apple_prob = float(apple_prob)
-    if not isinstance(random_textures, (bool, np.bool_)):
-        raise ValueError(f"random_textures must be True or False, got {random_textures!r}")
-    random_textures = bool(random_textures)
-    if random is not None and not isinstance(random, np.random.RandomState) and (
-            isinstance(random, bool) or not isinstance(random, (int, np.integer)) or random < 0):
-        raise ValueError(f"random must be None, a seed (an int >= 0) or a numpy RandomState, got {random!r}")
-    image_size = check_int("image_size", image_size, MIN_IMAGE_SIZE, MAX_IMAGE_SIZE)
-    episode_steps = check_int("episode_steps", episode_steps, 1, 10**7)
-    if gl_context is not None and not isinstance(gl_context, SharedContext):
-        raise ValueError(f"gl_context must be a mjnav.world.render.SharedContext, got {type(gl_context).__name__}")
-    privileged_observations = _check_privileged(privileged_observations)
-    if top_down_size is None:
-        top_down_size = TOP_DOWN_OBSERVATION_SIZE
-    elif "top_down" not in privileged_observations:
-        raise ValueError("top_down_size applies only with 'top_down' in privileged_observations")
-    top_down_size = check_int("top_down_size", top_down_size, MIN_IMAGE_SIZE, MAX_IMAGE_SIZE)
-    env_kwargs = _environment_kwargs(environment_kwargs, control_timestep)
-    if stage.static_map:
-        if train_map_ids is not None:
-            raise ValueError(f"train_map_ids applies to the random-map stage only, not {stage_name!r}")
-        if maze is None:
-            map_ids = maps.check_ids(map_set, [map_id])
-            first = maps.load(map_set, map_ids[0])
-        else:
-            first = maze if isinstance(maze, Maze) else Maze.from_text(maze)
-            map_set, map_ids = None, []
-    else:
-        if maze is not None:
-            raise ValueError(f"maze applies to static-map stages only, not {stage_name!r}; "
-                             "use map_set and train_map_ids")
-        if train_map_ids is not None and (isinstance(train_map_ids, (str, bytes))
-                                          or not hasattr(train_map_ids, "__iter__")):
-            raise ValueError(f"train_map_ids must be a list of map ids, got {train_map_ids!r}")
-        map_ids = maps.check_ids(map_set, maps.ids(map_set) if train_map_ids is None else train_map_ids)
-        if not map_ids:
-            raise ValueError("train_map_ids is empty; give at least one map id")
-        first = maps.load(map_set, map_ids[0])
-    for name, cell, static in (("goal_cell", goal_cell, stage.static_goal),
-                               ("spawn_cell", spawn_cell, stage.static_spawn)):
-        if cell is not None and not (static and stage.static_map):
-            raise ValueError(f"{name} applies only to stages where it is static on one map, "
-                             f"not {stage_name!r}")
-    goal_cell = _check_cell("goal_cell", goal_cell, first)
-    spawn_cell = _check_cell("spawn_cell", spawn_cell, first)
-    if goal_cell is not None and goal_cell == (spawn_cell or first.spawn_cells[0]):
-        raise ValueError(f"goal_cell={goal_cell} is the spawn cell; pick another cell")
-    if spawn_cell is not None and spawn_cell == (goal_cell or first.goal_cells[0]):
-        raise ValueError(f"spawn_cell={spawn_cell} is the goal cell (the agent would collect the goal "
-                         "on every step); pick another cell")
-    shapes = {maps.shape(map_set, i) for i in map_ids} | {first.shape}
-    if len(shapes) > 1:
-        raise ValueError(f"train maps must share one grid shape, got {sorted(shapes)}")
-    rows, cols = first.shape
-    max_apples = int(np.floor(apple_prob * (rows - 2) * (cols - 2) + 0.5))
-    maze_model = mjcf.compile_model(first.shape, max_apples)
-    physics = Physics.from_model(wrapper.MjModel(maze_model.model))
-    renderer = Renderer(maze_model.model, context=gl_context)
-    task = NavMaze(stage, maze_model, renderer, first, map_set, map_ids, action_set, apple_prob,
-                   random_textures, image_size, episode_steps, goal_cell, spawn_cell,
-                   privileged_observations, top_down_size, random=random)
-    return Environment(physics, task, **env_kwargs)
-
-
-def _check_privileged(names) -> tuple[str, ...]:
-    """``privileged_observations`` as a tuple in :data:`PRIVILEGED_OBSERVATIONS` order."""
-    if isinstance(names, (str, bytes)) or not hasattr(names, "__iter__"):
-        raise ValueError(f"privileged_observations must be a list of names from "
-                         f"{PRIVILEGED_OBSERVATIONS}, got {names!r}")
-    names = list(names)
-    unknown = [n for n in names if n not in PRIVILEGED_OBSERVATIONS]
-    if unknown:
-        raise ValueError(f"unknown privileged_observations {unknown}; allowed: "
-                         f"{', '.join(PRIVILEGED_OBSERVATIONS)}")
-    return tuple(n for n in PRIVILEGED_OBSERVATIONS if n in names)
-
-
-def _environment_kwargs(environment_kwargs, control_timestep) -> dict:
-    """The keyword arguments of ``control.Environment``: mjnav's control rate, then the user's."""
-    if environment_kwargs is None:
-        environment_kwargs = {}
-    if not isinstance(environment_kwargs, dict):
-        raise ValueError(f"environment_kwargs must be a dict, got {type(environment_kwargs).__name__}")
-    unknown = sorted(set(environment_kwargs) - set(ENVIRONMENT_KWARGS))
-    if unknown:
-        raise ValueError(f"unknown environment_kwargs {unknown}; allowed (dm_control's "
-                         f"control.Environment): {', '.join(ENVIRONMENT_KWARGS)}")
-    rate_keys = sorted({"n_sub_steps", "control_timestep"} & set(environment_kwargs))
-    if rate_keys and control_timestep is not None:
-        raise ValueError(f"the control rate is set twice: task kwarg control_timestep and "
-                         f"environment_kwargs {rate_keys}; give one")
-    defaults = {} if rate_keys else {"n_sub_steps": _n_sub_steps(control_timestep)}
-    return {**defaults, **environment_kwargs}
-
-
-def _n_sub_steps(control_timestep) -> int:
-    """Physics steps per agent step for ``control_timestep`` seconds (None: the default 0.08 s)."""
-    if control_timestep is None:
-        return GEOMETRY.n_sub_steps
-    dt = GEOMETRY.physics_timestep
-    if isinstance(control_timestep, (bool, np.bool_)) or \
-            not isinstance(control_timestep, (int, float, np.integer, np.floating)) or \
-            not 0 < control_timestep <= MAX_CONTROL_TIMESTEP:
-        raise ValueError(f"control_timestep must be a number of seconds in (0, {MAX_CONTROL_TIMESTEP}], "
-                         f"got {control_timestep!r}")
-    n = round(float(control_timestep) / dt)
-    if n < 1 or abs(n * dt - control_timestep) > 1e-9:
-        raise ValueError(f"control_timestep={control_timestep} s is not a whole number of {dt} s "
-                         f"physics steps; use e.g. {GEOMETRY.control_timestep} (the default)")
-    return n

@@ -18,9 +18,9 @@ batched forward per step.  One module per job, each importing only those above i
 
 from mjnav.train.checkpoint import (CHECKPOINT_NAME, CheckpointError, NonFiniteWeights, load_checkpoint,
                                     save_checkpoint)
-from mjnav.train.config import NAMED_CONFIGS, A3CConfig, make_env, named_config
+from mjnav.train.config import NAMED_CONFIGS, A3CConfig, named_config
 from mjnav.train.supervisor import WorkerFailure, read_saved_config, train
 
 __all__ = ["A3CConfig", "CHECKPOINT_NAME", "CheckpointError", "NAMED_CONFIGS", "NonFiniteWeights",
-           "WorkerFailure", "load_checkpoint", "make_env", "named_config", "read_saved_config",
+           "WorkerFailure", "load_checkpoint", "named_config", "read_saved_config",
            "save_checkpoint", "train"]

@@ -16,45 +16,37 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from dataclasses import dataclass, field
 
-import numpy as np
+from mjnav.agents.nav_a3c import NavA3CConfig, fit_to_specs
+from mjnav.checks import as_json, check_bool, check_choice, check_fields, check_int, check_number
+from mjnav.suite import TaskSpec
+from mjnav.suite.nav_maze import STAGES
 
-from mjnav.agents.nav_a3c import NavA3CConfig, depth_crop_for
-
-# The environment arguments that A3CConfig owns itself; task_kwargs may hold the rest.
-OWN_TASK_KWARGS = frozenset({"random", "image_size", "map_set", "map_id", "train_map_ids",
-                             "apple_prob", "gl_context"})
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+# config.json's layout: 2 since the task became one TaskSpec under "task"; version 1 (no
+# "config_version" key) had the task's fields flat beside the learner's and is read as well.
+CONFIG_VERSION = 2
+# Version 1's environment keys, and the TaskSpec field each became (the rest of the spec was in
+# "task_kwargs").
+_VERSION_1_TASK_KEYS = {"task": "stage", "map_set": "map_set", "map_id": "map_id",
+                        "train_map_ids": "train_map_ids", "apple_prob": "apple_prob",
+                        "image_size": "image_size"}
 
 
 @dataclass
 class A3CConfig:
     """Every setting of an A3C run; each comment gives the reason for its default.
 
-    ``net`` is the :class:`NavA3CConfig`; its ``image_size`` follows ``image_size`` here (and its
-    depth crop is rescaled when it is still the default rule), its action count the action set.
-    ``task_kwargs`` holds further nav_maze arguments (``maze``, ``episode_steps``,
-    ``goal_cell``, ``spawn_cell``, ``random_textures``, ``action_set``); the ones with their own
-    field here are refused there.
+    ``task`` is the :class:`~mjnav.suite.TaskSpec` the workers train on (a stage name is read
+    as ``TaskSpec(stage)``, a dict as its ``to_dict()``).  ``net`` is the
+    :class:`NavA3CConfig`; its image size and action count follow the task's observation and
+    action specs (:func:`mjnav.agents.nav_a3c.fit_to_specs`).
     """
 
     # --- environment ----------------------------------------------------------------------------
-    task: str = "static_goal_static_spawn_static_map"  # A nav_maze stage.
-    map_set: str = "09x09-training"
-    map_id: int = 127               # Dhiman's first static map; static-map stages only.
-    train_map_ids: list[int] | None = None  # Random-map stage: its pool (None: the whole set).
-    apple_prob: float = 0.25        # Dhiman: apples on 25% of the candidate cells.
-    image_size: int = 84            # Mirowski/Dhiman: 84x84 RGB.
-    task_kwargs: dict = field(default_factory=dict)
+    # The stage and its maps (default: stage 1 on Dhiman's first static map, 127) with the
+    # paper's 84x84 RGB, 1200-step episodes and apples on 25% of the cells.
+    task: TaskSpec = field(default_factory=TaskSpec)
 
     # --- length and parallelism -----------------------------------------------------------------
     total_steps: int = 2_000_000    # Agent steps summed over workers and their environments.
@@ -136,95 +128,40 @@ class A3CConfig:
     net: NavA3CConfig = field(default_factory=NavA3CConfig)
 
     def __post_init__(self):
-        from mjnav import suite
-        from mjnav.suite import nav_maze
-
-        if self.task not in nav_maze.STAGES:
-            raise ValueError(f"unknown task {self.task!r}; tasks: {', '.join(nav_maze.STAGES)}")
-        if not isinstance(self.map_set, str) or not self.map_set:
-            raise ValueError(f"map_set must be a map set name, got {self.map_set!r}")
-        if not _is_int(self.map_id) or self.map_id < 0:
-            raise ValueError(f"map_id must be an int >= 0, got {self.map_id!r}")
-        self.map_id = int(self.map_id)
-        if self.train_map_ids is not None:
-            if nav_maze.STAGES[self.task].static_map:
-                raise ValueError(f"train_map_ids applies to the random-map stage only, not {self.task!r}")
-            ids = list(self.train_map_ids)
-            if not ids or not all(_is_int(i) and i >= 0 for i in ids):
-                raise ValueError("train_map_ids must be a non-empty list of map ids, "
-                                 f"got {self.train_map_ids!r}")
-            self.train_map_ids = [int(i) for i in ids]
-        if not _is_number(self.apple_prob) or not 0 <= self.apple_prob <= 1:
-            raise ValueError(f"apple_prob must be a number in [0, 1], got {self.apple_prob!r}")
-        self.apple_prob = float(self.apple_prob)
-        if not isinstance(self.task_kwargs, dict):
-            raise ValueError(f"task_kwargs must be a dict, got {type(self.task_kwargs).__name__}")
-        allowed = sorted(suite._TASK_KWARGS - OWN_TASK_KWARGS)
-        for key in self.task_kwargs:
-            if key == "random":
-                raise ValueError("task_kwargs['random']: the seed comes from A3CConfig.seed")
-            if key in OWN_TASK_KWARGS:
-                raise ValueError(f"task_kwargs[{key!r}]: set A3CConfig.{key} instead")
-            if key not in allowed:
-                raise ValueError(f"unknown task_kwargs key {key!r}; allowed: {', '.join(allowed)}")
-        try:
-            self.task_kwargs = json.loads(json.dumps(self.task_kwargs))
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"task_kwargs must be JSON-serialisable (for config.json): {exc}") from None
-        for name, low in (("image_size", 20), ("total_steps", 1), ("workers", 1),
-                          ("envs_per_worker", 1), ("seed", 0), ("rollout", 1), ("eval_episodes", 0),
-                          ("max_worker_restarts", 0)):
-            value = getattr(self, name)
-            if not _is_int(value) or value < low:
-                raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-            setattr(self, name, int(value))
-        for name in ("gamma", "lr", "eps", "rmsprop_alpha", "max_grad_norm", "log_interval_s",
-                     "checkpoint_interval_s", "stall_timeout_s", "reward_scale"):
-            value = getattr(self, name)
-            if not _is_number(value) or not math.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
-            setattr(self, name, float(value))
+        if isinstance(self.task, str):
+            self.task = TaskSpec(stage=self.task)
+        elif isinstance(self.task, dict):
+            self.task = TaskSpec.from_dict(self.task)
+        elif not isinstance(self.task, TaskSpec):
+            raise ValueError(f"task must be a mjnav.suite.TaskSpec, a stage name or a TaskSpec "
+                             f"dict, got {type(self.task).__name__}")
+        for name, low in (("total_steps", 1), ("workers", 1), ("envs_per_worker", 1), ("seed", 0),
+                          ("rollout", 1), ("eval_episodes", 0), ("max_worker_restarts", 0)):
+            setattr(self, name, check_int(name, getattr(self, name), low))
+        for name in ("lr", "eps", "max_grad_norm", "log_interval_s", "checkpoint_interval_s",
+                     "stall_timeout_s", "reward_scale"):
+            setattr(self, name, check_number(name, getattr(self, name), 0.0, low_open=True))
         for name in ("value_coef", "entropy_coef", "depth1_coef", "depth2_coef", "loop_coef"):
-            value = getattr(self, name)
-            if not _is_number(value) or not math.isfinite(value) or value < 0:
-                raise ValueError(f"{name} must be a number >= 0, got {value!r}")
-            setattr(self, name, float(value))
-        if self.gamma > 1:
-            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
-        if not _is_number(self.gae_lambda) or not 0 <= self.gae_lambda <= 1:
-            raise ValueError(f"gae_lambda must be a number in [0, 1] (1: plain n-step returns), "
-                             f"got {self.gae_lambda!r}")
-        self.gae_lambda = float(self.gae_lambda)
-        if self.rmsprop_alpha >= 1:
-            raise ValueError(f"rmsprop_alpha must be in (0, 1), got {self.rmsprop_alpha}")
+            setattr(self, name, check_number(name, getattr(self, name), 0.0))
+        self.gamma = check_number("gamma", self.gamma, 0.0, 1.0, low_open=True)
+        self.gae_lambda = check_number("gae_lambda", self.gae_lambda, 0.0, 1.0)  # 1: plain n-step returns.
+        self.rmsprop_alpha = check_number("rmsprop_alpha", self.rmsprop_alpha, 0.0, 1.0, low_open=True)
+        if self.rmsprop_alpha == 1:
+            raise ValueError("rmsprop_alpha must be below 1 (1 never updates the squared-gradient average)")
         betas = tuple(self.adam_betas)
-        if len(betas) != 2 or not all(_is_number(b) and 0 <= b < 1 for b in betas):
+        if len(betas) != 2:
             raise ValueError(f"adam_betas must be two numbers in [0, 1), got {self.adam_betas!r}")
-        self.adam_betas = (float(betas[0]), float(betas[1]))
-        if self.optimizer not in ("adam", "rmsprop"):
-            raise ValueError(f"optimizer must be 'adam' or 'rmsprop', got {self.optimizer!r}")
-        if self.lr_schedule not in ("constant", "linear"):
-            raise ValueError(f"lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
-        if not isinstance(self.eval_greedy, bool):
-            raise ValueError(f"eval_greedy must be a bool, got {self.eval_greedy!r}")
-        self.net = self._fitted_net(nav_maze)
-
-    def _fitted_net(self, nav_maze) -> NavA3CConfig:
-        """``net`` with the image size of the env and the action count of its action set."""
-        net = self.net
-        if isinstance(net, dict):
-            net = NavA3CConfig.from_dict(net)
-        if not isinstance(net, NavA3CConfig):
-            raise ValueError(f"net must be a NavA3CConfig or its dict, got {type(net).__name__}")
-        if net.image_size != self.image_size:
-            crop = net.depth_crop
-            if crop == depth_crop_for(net.image_size, net.depth_grid):
-                crop = depth_crop_for(self.image_size, net.depth_grid)
-            net = dataclasses.replace(net, image_size=self.image_size, depth_crop=crop)
-        action_set = self.task_kwargs.get("action_set", "paper4")
-        if action_set in nav_maze.ACTION_SETS and net.num_actions != len(nav_maze.ACTION_SETS[action_set]):
-            net = dataclasses.replace(net, num_actions=len(nav_maze.ACTION_SETS[action_set]))
-        return net
+        self.adam_betas = tuple(check_number(f"adam_betas[{i}]", b, 0.0, 1.0) for i, b in enumerate(betas))
+        if 1.0 in self.adam_betas:
+            raise ValueError(f"adam_betas must be two numbers in [0, 1), got {betas!r}")
+        check_choice("optimizer", self.optimizer, ("adam", "rmsprop"))
+        check_choice("lr_schedule", self.lr_schedule, ("constant", "linear"))
+        self.eval_greedy = check_bool("eval_greedy", self.eval_greedy)
+        if isinstance(self.net, dict):
+            self.net = NavA3CConfig.from_dict(self.net)
+        if not isinstance(self.net, NavA3CConfig):
+            raise ValueError(f"net must be a NavA3CConfig or its dict, got {type(self.net).__name__}")
+        self.net = fit_to_specs(self.net, self.task.observation_spec(), self.task.action_spec())
 
     @property
     def batch_size(self) -> int:
@@ -232,37 +169,44 @@ class A3CConfig:
         return self.rollout * self.envs_per_worker
 
     def to_dict(self) -> dict:
-        """The config as a JSON-able dict (``net`` nested, tuples as lists)."""
+        """The config as config.json stores it: ``task`` and ``net`` nested, tuples as lists."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["task"] = self.task.to_dict()
         d["net"] = self.net.to_dict()
-        d["adam_betas"] = list(self.adam_betas)
-        return json.loads(json.dumps(d))
+        return {"config_version": CONFIG_VERSION, **as_json("A3CConfig", d)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "A3CConfig":
-        """Inverse of :meth:`to_dict`; ValueError on unknown keys."""
+        """Inverse of :meth:`to_dict`, also for version-1 config.json files; unknown keys are refused."""
         if not isinstance(d, dict):
             raise ValueError(f"an A3C config must be a dict, got {type(d).__name__}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown A3CConfig keys: {sorted(unknown)}")
         d = dict(d)
-        if isinstance(d.get("net"), dict):
-            d["net"] = NavA3CConfig.from_dict(d["net"])
+        version = d.pop("config_version", 1)
+        if version == 1 and not isinstance(d.get("task"), dict):
+            d = _from_version_1(d)
+        elif version not in (1, CONFIG_VERSION):
+            raise ValueError(f"config_version {version!r} is not one this mjnav reads "
+                             f"(1 or {CONFIG_VERSION}); a newer mjnav wrote it")
+        check_fields("A3CConfig keys", d, (f.name for f in dataclasses.fields(cls)))
         return cls(**d)
 
-    def env_kwargs(self, seed: int) -> dict:
-        """The ``task_kwargs`` of :func:`mjnav.suite.load` for this config, seeded by ``seed``."""
-        from mjnav.suite import nav_maze
 
-        kwargs = {"map_set": self.map_set, "apple_prob": self.apple_prob,
-                  "image_size": self.image_size, "random": int(seed), **self.task_kwargs}
-        if nav_maze.STAGES[self.task].static_map:
-            kwargs["map_id"] = self.map_id
-        elif self.train_map_ids is not None:
-            kwargs["train_map_ids"] = list(self.train_map_ids)
-        return kwargs
+def _from_version_1(d: dict) -> dict:
+    """A version-1 config dict (task fields flat, the rest in ``task_kwargs``) in version 2's layout."""
+    d = dict(d)
+    d.setdefault("lr_schedule", "constant")  # Configs from before the schedule existed ran constant.
+    spec = dict(d.pop("task_kwargs", None) or {})
+    for old, new in _VERSION_1_TASK_KEYS.items():
+        if old in d:
+            spec[new] = d.pop(old)
+    stage = spec.get("stage", TaskSpec.stage)
+    # Version 1 kept map_id (127 by default) on the random-map stage, which ignored it.
+    if stage in STAGES and not STAGES[stage].static_map:
+        spec.pop("map_id", None)
+    if spec.get("maze") is not None:
+        spec.pop("map_id", None)
+    d["task"] = spec
+    return d
 
 
 # Named configs: A3CConfig fields over the defaults ("net" holds NavA3CConfig fields).
@@ -282,16 +226,3 @@ def named_config(name: str) -> dict:
     if name not in NAMED_CONFIGS:
         raise ValueError(f"unknown config {name!r}; named configs: {', '.join(NAMED_CONFIGS)}")
     return json.loads(json.dumps(NAMED_CONFIGS[name]))
-
-
-def make_env(config: A3CConfig, seed: int, gl_context=None):
-    """The nav_maze environment of ``config``, its task's RandomState seeded by ``seed``.
-
-    ``gl_context``: a :class:`mjnav.world.render.SharedContext` for environments stepped together.
-    """
-    from mjnav import suite
-
-    kwargs = config.env_kwargs(seed)
-    if gl_context is not None:
-        kwargs["gl_context"] = gl_context
-    return suite.load("nav_maze", config.task, kwargs)

@@ -29,7 +29,7 @@ import torch.multiprocessing as mp
 from mjnav.files import DirectoryLock, atomic_write_text
 from mjnav.train.checkpoint import (CHECKPOINT_NAME, NonFiniteWeights, load_checkpoint,
                                     restore_training_state, save_checkpoint)
-from mjnav.train.config import A3CConfig, make_env
+from mjnav.train.config import A3CConfig
 from mjnav.train.progress import RunLog
 from mjnav.train.worker import start_worker
 
@@ -44,18 +44,25 @@ class WorkerFailure(RuntimeError):
 
 
 def check_resume_config(saved: dict, config: A3CConfig, where: str) -> None:
-    """Refuses (ValueError) a resumed config that differs from ``saved`` except in total_steps."""
+    """Refuses (ValueError) a resumed config that differs from ``saved`` except in total_steps.
+
+    ``saved`` is read as :meth:`A3CConfig.from_dict` reads it (a version-1 config.json too), so
+    only real differences are named, ``task.`` and ``net.`` fields one by one.
+    """
+    try:
+        old = A3CConfig.from_dict(saved).to_dict()
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"cannot resume {where}: its config.json is not a valid A3C config: {exc}") from None
     new = config.to_dict()
     diff = []
-    for key in sorted(set(saved) | set(new)):
+    for key in sorted(set(old) | set(new)):
         if key == "total_steps":
             continue
-        if key == "net" and isinstance(saved.get("net"), dict):
-            diff += [f"net.{k}: saved {v!r}, now {new['net'].get(k)!r}"
-                     for k, v in saved["net"].items() if new["net"].get(k) != v]
-            diff += [f"net.{k}: not in the saved config" for k in new["net"] if k not in saved["net"]]
-        elif saved.get(key) != new.get(key):
-            diff.append(f"{key}: saved {saved.get(key)!r}, now {new.get(key)!r}")
+        if isinstance(old.get(key), dict):
+            diff += [f"{key}.{k}: saved {v!r}, now {new[key].get(k)!r}"
+                     for k, v in old[key].items() if new[key].get(k) != v]
+        elif old.get(key) != new.get(key):
+            diff.append(f"{key}: saved {old.get(key)!r}, now {new.get(key)!r}")
     if diff:
         raise ValueError(f"cannot resume {where}: the config differs from its config.json "
                          f"(only total_steps may change): {'; '.join(diff)}")
@@ -111,21 +118,16 @@ def final_evaluation(config: A3CConfig, checkpoint: Path, out: Path) -> dict:
     ``config.eval_greedy``.
     """
     from mjnav import evaluate
-    from mjnav.world import maps
     from mjnav.agents.nav_a3c_agent import NavA3CAgent
-    from mjnav.suite import nav_maze
 
-    if nav_maze.STAGES[config.task].static_map:
-        map_id = config.map_id
-    else:
-        map_id = (config.train_map_ids or maps.ids(config.map_set))[0]
-    task_kwargs = {"apple_prob": config.apple_prob, "image_size": config.image_size, **config.task_kwargs}
+    task = config.task
+    map_id = (task.map_ids or (0,))[0]  # A hand-made maze has no id; its row is labelled 0.
     factory = str(checkpoint)
     if config.eval_greedy:
         factory = functools.partial(NavA3CAgent, str(checkpoint), greedy=True)
-    (row,) = evaluate.evaluate(factory, config.task, config.map_set, [map_id], config.eval_episodes,
-                               out / "eval", seed=config.seed, workers=1, task_kwargs=task_kwargs,
-                               progress=False, restart_if_agent_changed=True)
+    (row,) = evaluate.evaluate(factory, task, task.map_set, [map_id], config.eval_episodes,
+                               out / "eval", seed=config.seed, workers=1, progress=False,
+                               restart_if_agent_changed=True)
     return row
 
 
@@ -167,7 +169,7 @@ def _train(config: A3CConfig, out: Path, resume: bool, show_progress: bool | Non
     elif config_path.exists():
         raise ValueError(f"{out} already holds a run (config.json); pass --resume to continue it "
                          "or choose another --out")
-    env = make_env(config, config.seed)  # Fail here, not in every worker, on bad env arguments.
+    env = config.task.load(config.seed)  # Fail here, not in every worker, on bad env arguments.
     env.close()
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(config_path, json.dumps(config.to_dict(), indent=2) + "\n")

@@ -27,7 +27,7 @@ import torch
 from mjnav.agents.nav_a3c import NavA3C, non_finite_parameters
 from mjnav.processes import exit_with_parent
 from mjnav.world.render import SharedContext
-from mjnav.train.config import A3CConfig, make_env
+from mjnav.train.config import A3CConfig
 from mjnav.train.learner import apply_gradients, learn, sync_from
 from mjnav.train.rollout import BatchedActor
 
@@ -125,7 +125,7 @@ def worker_main(rank: int, incarnation: int, config_dict: dict, shared_model: Na
         torch.manual_seed(torch_seed)
         np.random.seed(env_seeds[0])
         context = SharedContext()  # The K environments share one GL context.
-        envs = [make_env(config, s, gl_context=context) for s in env_seeds]
+        envs = [config.task.load(s, gl_context=context) for s in env_seeds]
         if rng_state is not None:
             restore_rng(rng_state, rng, envs)
         fault_update, fault_kind = _fault(rank, incarnation)
