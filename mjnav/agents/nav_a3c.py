@@ -121,13 +121,10 @@ class NavA3CConfig:
     # nonlinearity to DeepMind Lab's normalised depth and cut that into 8 uniform bins, i.e.
     # non-uniform bins in distance; DMLab's depth encoding is not metric, so those edges do not
     # transfer.  Ours are geometric, 0.3 m x sqrt(2)^k (rounded): constant relative resolution,
-    # fine near walls, and close to the octiles of real cell depths, so the 8 classes are about
-    # equally frequent.  Measured with quantile_bin_edges() on 4x16 cell depths of a
-    # wall-avoiding random walk (2 x 1200 steps each, mjnav nav_maze random_goal_random_spawn on
-    # 09x09 map 445 and on random maps): octiles 0.30 0.43 0.56 0.73 0.98 1.38 2.03 and
-    # 0.33 0.46 0.59 0.77 1.04 1.47 2.21 m; class frequencies with these edges 7-17% each.
-    # (Geometric edges 0.5 x 1.5^k would leave 3 bins under 4% each.)  A trained agent sees
-    # longer corridors more often; refit with quantile_bin_edges() if the classes skew.
+    # fine near walls, and close to the octiles of real cell depths, so no class is rare.
+    # Measured by benchmarks/depth_bins.py (benchmarks/results/depth_bins.md): 5-22% per class.
+    # A trained agent sees longer corridors more often; refit with quantile_bin_edges() if the
+    # classes skew.
     depth_bin_edges: tuple[float, ...] = (0.3, 0.42, 0.6, 0.85, 1.2, 1.7, 2.4)
     # Non-finite depth (no hit) counts as this far: the environment's view distance (~15 m).
     max_depth: float = 15.0
