@@ -61,6 +61,7 @@ import io
 import json
 import math
 import multiprocessing
+import os
 import pickle
 import signal
 import sys
@@ -233,6 +234,12 @@ _WORKER_JOB: _Job | None = None
 def _init_worker(job: _Job) -> None:
     global _WORKER_JOB
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle.
+    # One torch thread per worker: the workers share the cores already, and a batch-1 policy
+    # gains nothing from intra-op threads (set before torch is imported, or on it if it is).
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    else:
+        os.environ["OMP_NUM_THREADS"] = "1"
     _WORKER_JOB = job
     exit_with_parent()
 
