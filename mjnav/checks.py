@@ -40,8 +40,12 @@ def check_number(name: str, value, low: float, high: float = math.inf,
                  low_open: bool = False) -> float:
     """``value`` as a finite float in ``[low, high]`` (``(low, high]`` with ``low_open``)."""
     bracket = "(" if low_open else "["
-    allowed = (f"a number > {low:g}" if low_open else f"a number >= {low:g}") if high == math.inf \
-        else f"a number in {bracket}{low:g}, {high:g}]"
+    if low == -math.inf and high == math.inf:
+        allowed = "a finite number"
+    elif high == math.inf:
+        allowed = f"a number > {low:g}" if low_open else f"a number >= {low:g}"
+    else:
+        allowed = f"a number in {bracket}{low:g}, {high:g}]"
     if not is_number(value) or not math.isfinite(value) or value > high or value < low \
             or (low_open and value == low):
         raise ValueError(f"{name} must be {allowed}, got {value!r}")

@@ -37,6 +37,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from mjnav.checks import check_bool, check_choice, check_number
 from mjnav.world.geometry import GEOMETRY
 
 State = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
@@ -173,8 +174,7 @@ class NavA3CConfig:
             self.depth_crop = depth_crop_for(self.image_size, self.depth_grid)
         self.depth_crop = tuple(int(v) for v in self.depth_crop)
         self.depth_bin_edges = tuple(float(v) for v in self.depth_bin_edges)
-        if self.depth1_input not in ("lstm1", "encoder"):
-            raise ValueError(f"depth1_input must be 'lstm1' or 'encoder', got {self.depth1_input!r}")
+        check_choice("depth1_input", self.depth1_input, ("lstm1", "encoder"))
         if len(self.depth_grid) != 2 or len(self.depth_crop) != 4:
             raise ValueError("depth_grid is (rows, cols) and depth_crop is (row0, row1, col0, col1)")
         r0, r1, c0, c1 = self.depth_crop
@@ -192,12 +192,10 @@ class NavA3CConfig:
             raise ValueError("loop_min_gap must be >= 1 (an earlier step)")
         if self.loop_max_gap is not None and self.loop_max_gap < self.loop_min_gap:
             raise ValueError("loop_max_gap must be None or >= loop_min_gap")
-        if not isinstance(self.reward_input_scale, (int, float)) or not math.isfinite(self.reward_input_scale):
-            raise ValueError(f"reward_input_scale must be a finite number, got {self.reward_input_scale!r}")
+        self.reward_input_scale = check_number("reward_input_scale", self.reward_input_scale, -math.inf)
         for name in ("depth1", "depth2", "loop_closure", "loop_reset_on_respawn", "velocity_input",
                      "encoder_layer_norm"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+            setattr(self, name, check_bool(name, getattr(self, name)))
 
     @property
     def velocity_size(self) -> int:
