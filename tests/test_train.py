@@ -519,11 +519,12 @@ def _start_cli_training(tmp_path, *extra):
     return proc, run
 
 
-def test_ctrl_c_saves_a_checkpoint_and_exits(tmp_path):
-    """SIGINT to `mjnav train`: checkpoint, exit 130."""
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_saves_a_checkpoint_and_exits(tmp_path, signum):
+    """SIGINT (Ctrl-C) or SIGTERM (a scheduler's stop) to `mjnav train`: checkpoint, exit 130."""
     proc, run = _start_cli_training(tmp_path)
     try:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:

@@ -27,6 +27,7 @@ import torch
 import torch.multiprocessing as mp
 
 from mjnav.files import DirectoryLock, atomic_write_text
+from mjnav.processes import sigterm_as_interrupt
 from mjnav.train.checkpoint import (CHECKPOINT_NAME, NonFiniteWeights, load_checkpoint,
                                     restore_training_state, save_checkpoint)
 from mjnav.train.config import A3CConfig
@@ -149,7 +150,7 @@ def train(config: A3CConfig, out_dir, resume: bool = False, show_progress: bool 
     (:class:`mjnav.files.DirectoryLocked`, naming the holder's pid).
     """
     out = Path(out_dir)
-    with DirectoryLock(out, "train"):
+    with DirectoryLock(out, "train"), sigterm_as_interrupt():
         return _train(config, out, resume, show_progress, time_limit_s)
 
 
