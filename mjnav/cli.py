@@ -312,7 +312,8 @@ _TRAIN_FIELDS = {"seed": "seed", "steps": "total_steps",
                  "workers": "workers", "envs_per_worker": "envs_per_worker", "rollout": "rollout",
                  "gamma": "gamma", "gae_lambda": "gae_lambda", "reward_scale": "reward_scale",
                  "entropy_coef": "entropy_coef", "optimizer": "optimizer", "lr": "lr",
-                 "lr_schedule": "lr_schedule", "grad_clip": "max_grad_norm",
+                 "lr_schedule": "lr_schedule", "entropy_schedule": "entropy_schedule",
+                 "grad_clip": "max_grad_norm",
                  "log_interval": "log_interval_s", "checkpoint_interval": "checkpoint_interval_s",
                  "eval_episodes": "eval_episodes", "eval_greedy": "eval_greedy"}
 
@@ -325,6 +326,7 @@ def add_train(subparsers) -> None:
     """
     from mjnav.suite import nav_maze
     from mjnav.train import NAMED_CONFIGS, A3CConfig
+    from mjnav.train.config import SCHEDULES
 
     p = subparsers.add_parser(
         "train", help="train NavA3C+D1D2L with Hogwild A3C",
@@ -373,10 +375,13 @@ def add_train(subparsers) -> None:
                    help=f"rewards are multiplied by S in the returns (default: {d['reward_scale']})")
     t.add_argument("--entropy-coef", metavar="C", type=float, default=None,
                    help=f"entropy cost (default: {d['entropy_coef']})")
+    t.add_argument("--entropy-schedule", choices=SCHEDULES, default=None,
+                   help=f"entropy-cost schedule: constant, or linear to 0 at the last step "
+                        f"(default: {d['entropy_schedule']})")
     t.add_argument("--optimizer", choices=("adam", "rmsprop"), default=None,
                    help=f"shared optimizer (default: {d['optimizer']})")
     t.add_argument("--lr", metavar="LR", type=float, default=None, help=f"learning rate (default: {d['lr']})")
-    t.add_argument("--lr-schedule", choices=("constant", "linear"), default=None,
+    t.add_argument("--lr-schedule", choices=SCHEDULES, default=None,
                    help=f"learning-rate schedule (default: {d['lr_schedule']})")
     t.add_argument("--grad-clip", metavar="NORM", type=float, default=None,
                    help=f"global gradient-norm clip (default: {d['max_grad_norm']})")

@@ -239,6 +239,22 @@ def test_losses_known_values_at_uniform_logits():
     expected = (math.log(4) * 2.5 + 0.5 * 2.0 - 0.01 * math.log(4)
                 + 2 * math.log(8) + 3 * math.log(8) + 0.5 * math.log(2))
     assert math.isclose(total_loss(L, config).item(), expected, rel_tol=1e-6)
+    # A linear entropy schedule over 1000 steps: at step 750 a quarter of the cost is left.
+    annealed = A3CConfig(entropy_coef=0.01, entropy_schedule="linear", total_steps=1000,
+                         depth1_coef=2.0, depth2_coef=3.0, loop_coef=0.5)
+    assert math.isclose(total_loss(L, annealed, step=750).item(),
+                        expected + 0.01 * math.log(4) * 0.75, rel_tol=1e-6)
+
+
+def test_schedules_have_known_values():
+    config = A3CConfig(lr=1e-3, entropy_coef=0.004, total_steps=2000,
+                       lr_schedule="linear", entropy_schedule="constant")
+    assert [config.lr_at(s) for s in (0, 500, 2000, 2500)] == [1e-3, 7.5e-4, 0.0, 0.0]
+    assert config.entropy_coef_at(1500) == 0.004
+    annealed = A3CConfig(entropy_coef=0.004, total_steps=2000, entropy_schedule="linear")
+    assert math.isclose(annealed.entropy_coef_at(1500), 0.001)
+    with pytest.raises(ValueError, match="entropy_schedule.*'cosine'"):
+        A3CConfig(entropy_schedule="cosine")
 
 
 @pytest.mark.parametrize("aux", [True, False])

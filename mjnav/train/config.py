@@ -26,6 +26,8 @@ from mjnav.suite.nav_maze import STAGES
 # config.json's layout: 2 since the task became one TaskSpec under "task"; version 1 (no
 # "config_version" key) had the task's fields flat beside the learner's and is read as well.
 CONFIG_VERSION = 2
+# How the learning rate and the entropy cost change over a run (A3CConfig.lr_at, entropy_coef_at).
+SCHEDULES = ("constant", "linear")
 # Version 1's environment keys, and the TaskSpec field each became (the rest of the spec was in
 # "task_kwargs").
 _VERSION_1_TASK_KEYS = {"task": "stage", "map_set": "map_set", "map_id": "map_id",
@@ -85,6 +87,11 @@ class A3CConfig:
     # maps.  0.01 with scaled rewards (Atari's, against dense rewards) kept the policy uniform:
     # entropy still 1.356 of 1.386 nats after 96k steps, no goal found.
     entropy_coef: float = 0.003
+    # "linear": the entropy cost falls with the steps, to 0 at total_steps, like the learning
+    # rate; "constant" keeps it.  With the constant cost the policy's entropy settles near 0.45
+    # nats from 450k steps on map 127 (map127_stage1_3seeds_seed*_progress.csv) while sampled
+    # actions walk 1.6x the shortest path (DI in map127_stage1_3seeds.md).
+    entropy_schedule: str = "constant"
     # Each depth term is a cross-entropy averaged over 64 cells (~2.08 nats at chance).  At
     # Mirowski's beta_d = 33 the two terms made 13-137 of the total loss against RL terms of
     # 0.5-2 and pushed the gradient norm to 60-117, so the clip at 40 shrank every RL gradient;
@@ -155,13 +162,22 @@ class A3CConfig:
         if 1.0 in self.adam_betas:
             raise ValueError(f"adam_betas must be two numbers in [0, 1), got {betas!r}")
         check_choice("optimizer", self.optimizer, ("adam", "rmsprop"))
-        check_choice("lr_schedule", self.lr_schedule, ("constant", "linear"))
+        check_choice("lr_schedule", self.lr_schedule, SCHEDULES)
+        check_choice("entropy_schedule", self.entropy_schedule, SCHEDULES)
         self.eval_greedy = check_bool("eval_greedy", self.eval_greedy)
         if isinstance(self.net, dict):
             self.net = NavA3CConfig.from_dict(self.net)
         if not isinstance(self.net, NavA3CConfig):
             raise ValueError(f"net must be a NavA3CConfig or its dict, got {type(self.net).__name__}")
         self.net = fit_to_specs(self.net, self.task.observation_spec(), self.task.action_spec())
+
+    def lr_at(self, step: int) -> float:
+        """The learning rate after ``step`` agent steps, per ``lr_schedule``."""
+        return self.lr * _schedule_factor(self.lr_schedule, step, self.total_steps)
+
+    def entropy_coef_at(self, step: int) -> float:
+        """The entropy cost after ``step`` agent steps, per ``entropy_schedule``."""
+        return self.entropy_coef * _schedule_factor(self.entropy_schedule, step, self.total_steps)
 
     @property
     def batch_size(self) -> int:
@@ -191,6 +207,13 @@ class A3CConfig:
         return cls(**d)
 
 
+def _schedule_factor(schedule: str, step: int, total_steps: int) -> float:
+    """1 for "constant"; for "linear", ``1 - step / total_steps``, never below 0."""
+    if schedule == "constant":
+        return 1.0
+    return max(0.0, 1.0 - step / total_steps)
+
+
 def _from_version_1(d: dict) -> dict:
     """A version-1 config dict (task fields flat, the rest in ``task_kwargs``) in version 2's layout."""
     d = dict(d)
@@ -214,7 +237,7 @@ NAMED_CONFIGS: dict[str, dict] = {
     "mjnav": {},
     "paper": {
         "lr": 1e-4, "lr_schedule": "constant", "rollout": 20, "gae_lambda": 1.0, "reward_scale": 1.0,
-        "entropy_coef": 1e-3,
+        "entropy_coef": 1e-3, "entropy_schedule": "constant",
         "depth1_coef": 33.0, "depth2_coef": 33.0, "loop_coef": 1.0, "envs_per_worker": 1,
         "net": {"reward_input_scale": 1.0, "velocity_input": False, "encoder_layer_norm": False},
     },

@@ -5,7 +5,7 @@ environments)::
 
     sync_from(local, shared)                     # copy the shared weights
     ro = actor.collect(T)                        # (T, K) steps under no_grad
-    losses = learn(local, ro, config)            # one forward over (T + 1, K), from ro.state0
+    losses = learn(local, ro, config, step)      # one forward over (T + 1, K), from ro.state0
     losses["total"].backward()
     apply_gradients(local, shared, clip)         # the local grads become the shared params' grads
     optimizer.step()                             # the shared optimizer, no lock (Hogwild)
@@ -44,16 +44,21 @@ def gae_returns(rewards, ended, final_values, values, bootstrap_value, gamma: fl
     return (advantages + values).astype(np.float32), advantages.astype(np.float32)
 
 
-def total_loss(losses: dict[str, torch.Tensor], config: A3CConfig) -> torch.Tensor:
-    """``policy + value_coef * value - entropy_coef * entropy + depth and loop terms``."""
+def total_loss(losses: dict[str, torch.Tensor], config: A3CConfig, step: int = 0) -> torch.Tensor:
+    """``policy + value_coef * value - entropy cost * entropy + depth and loop terms``.
+
+    The entropy cost is ``config.entropy_coef_at(step)``, ``step`` the agent steps so far.
+    """
     return (losses["policy"] + config.value_coef * losses["value"]
-            - config.entropy_coef * losses["entropy"]
+            - config.entropy_coef_at(step) * losses["entropy"]
             + config.depth1_coef * losses["depth1"] + config.depth2_coef * losses["depth2"]
             + config.loop_coef * losses["loop"])
 
 
-def learn(model: NavA3C, ro, config: A3CConfig):
+def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
     """The losses of rollout ``ro`` from one ``model.forward`` over its T + 1 observations.
+
+    ``step``: the agent steps taken so far, for the scheduled entropy cost.
 
     The extra observation is the one after the rollout: its value is the bootstrap (detached);
     its other outputs are dropped.  Rewards are scaled by ``config.reward_scale`` in the
@@ -71,7 +76,7 @@ def learn(model: NavA3C, ro, config: A3CConfig):
     head = NavA3COutput(*(None if v is None else v[:T] for v in out[:5]), state=out.state)
     depth = depth_targets(ro.depth[:T], net) if (net.depth1 or net.depth2) else None
     losses = a3c_losses(head, ro.actions, returns, advantages, depth, ro.loop[:T])
-    losses["total"] = total_loss(losses, config)
+    losses["total"] = total_loss(losses, config, step)
     return losses, returns, advantages
 
 

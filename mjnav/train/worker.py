@@ -143,7 +143,7 @@ def worker_main(rank: int, incarnation: int, config_dict: dict, shared_model: Na
                 break
             ro = actor.collect(config.rollout)
             local.zero_grad(set_to_none=True)
-            losses, _, _ = learn(local, ro, config)
+            losses, _, _ = learn(local, ro, config, global_step.value)
             if updates == fault_update and fault_kind == "nan":
                 losses["total"] = losses["total"] * float("nan")
             losses["total"].backward()
@@ -153,8 +153,8 @@ def worker_main(rank: int, incarnation: int, config_dict: dict, shared_model: Na
                 messages.put(("nonfinite", rank, f"update {updates}: loss {loss_values['total']}, "
                                                  f"gradient norm {norm}; the update was not applied"))
                 break
-            if config.lr_schedule == "linear":
-                optimizer.set_lr(config.lr * max(0.0, 1.0 - global_step.value / config.total_steps))
+            if config.lr_schedule != "constant":
+                optimizer.set_lr(config.lr_at(global_step.value))
             before = [p.detach().clone() for p in shared_params] if report_deltas else None
             optimizer.step()
             with global_step.get_lock():
