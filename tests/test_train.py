@@ -320,6 +320,26 @@ def test_two_real_workers_each_update_the_shared_model():
     assert global_step.value == 2 * config.batch_size
 
 
+
+def test_a_worker_given_non_finite_shared_weights_names_them_and_applies_nothing():
+    config = tiny_config(total_steps=10**6)
+    shared, optimizer = restore_training_state(config, None)
+    with torch.no_grad():
+        shared.policy.weight[0, 0] = float("nan")
+    ctx = torch.multiprocessing.get_context(START_METHOD)
+    global_step, messages, stop = ctx.Value("q", 0), ctx.Queue(), ctx.Event()
+    before = [p.detach().clone() for p in shared.parameters()]
+    proc = start_worker(ctx, 0, 0, config, shared, optimizer, global_step, messages, stop, max_updates=1)
+    kinds = {}
+    while "done" not in kinds and "error" not in kinds:
+        kind, _, payload = messages.get(timeout=120)
+        kinds[kind] = payload
+    proc.join(timeout=30)
+    assert "update 0: the shared weights are not finite (policy.weight)" in kinds["nonfinite"]
+    assert "update" not in kinds and global_step.value == 0
+    for b, a in zip(before, shared.parameters()):
+        torch.testing.assert_close(a.detach(), b, equal_nan=True)
+
 # --- RNG streams and checkpoints ---------------------------------------------------------------
 
 def test_rng_streams_round_trip_through_a_weights_only_checkpoint(tmp_path):
