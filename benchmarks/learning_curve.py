@@ -53,6 +53,22 @@ def _latency_ci(records: list[dict], seed: int = 0) -> tuple[float, float, float
     return value, float(np.percentile(draws, 2.5)), float(np.percentile(draws, 97.5))
 
 
+# Settings the train command above spells out, or that do not change what is learned.
+_SPELLED_OUT = {"task", "net", "total_steps", "workers", "envs_per_worker", "rollout", "lr_schedule",
+                "seed", "eval_episodes", "eval_greedy", "log_interval_s", "checkpoint_interval_s",
+                "stall_timeout_s", "max_worker_restarts"}
+
+
+def _other_settings(cfg: A3CConfig) -> str:
+    """``--set``/``--net`` options for every setting of ``cfg`` that differs from the default config."""
+    default = A3CConfig(task=cfg.task)
+    ours, theirs = cfg.to_dict(), default.to_dict()
+    options = [f" --set {k}={json.dumps(v)}" for k, v in ours.items()
+               if k not in _SPELLED_OUT and v != theirs[k]]
+    options += [f" --net {k}={json.dumps(v)}" for k, v in ours["net"].items() if v != theirs["net"][k]]
+    return "".join(options)
+
+
 def _evaluate(agent: str, config: A3CConfig, episodes: int, workers: int, out: Path) -> dict:
     """One agent's summary row, plus the latency interval, on the run's task with apples off."""
     task = config.task.replace(apple_prob=0.0)
@@ -172,7 +188,7 @@ def main() -> None:
         lines.append(f"mjnav train --task {cfg.task.stage} --map {cfg.task.map_ids[0]} --steps {cfg.total_steps} "
                      f"--workers {cfg.workers} --envs-per-worker {cfg.envs_per_worker} "
                      f"--rollout {cfg.rollout} --lr-schedule {cfg.lr_schedule} "
-                     f"--seed {cfg.seed} --eval-episodes 0 --out {run}")
+                     f"--seed {cfg.seed} --eval-episodes 0{_other_settings(cfg)} --out {run}")
     target = f" --target {args.target}" if args.target else ""
     lines += [f"python benchmarks/learning_curve.py {runs} --name {args.name} --episodes {args.episodes}{target}",
               "```", ""]

@@ -94,6 +94,15 @@ def latency_ratio(hit_steps: Sequence[int]) -> float:
     return float((t.size - 1) * t[0] / (t[-1] - t[0]))
 
 
+def return_times(hit_steps: Sequence[int]) -> np.ndarray:
+    """Steps from each goal to the next in one episode: ``t[i+1] - t[i]``, int64, one fewer than the hits.
+
+    These are the return trips whose mean is latency 1:>1's denominator; their spread tells an
+    agent that is slow on every return from one that is fast on most and lost on a few.
+    """
+    return np.diff(_hit_array(hit_steps))
+
+
 def latency_ratio_of_means(hit_steps_per_episode: Iterable[Sequence[int]]) -> float:
     """The paper's aggregate latency: mean first-hit time over the mean later inter-hit time.
 

@@ -48,6 +48,15 @@ def test_latency_ratio_known_values():
     assert metrics.latency_ratio([30, 50, 120]) == pytest.approx(60 / 90)  # slower later: < 1
 
 
+def test_return_times_are_the_steps_between_goals():
+    assert metrics.return_times([30, 50, 120]).tolist() == [20, 70]
+    assert metrics.return_times([40]).tolist() == [] and metrics.return_times([]).tolist() == []
+    # Their mean is latency 1:>1's denominator.
+    assert metrics.latency_ratio([30, 50, 120]) == pytest.approx(30 / metrics.return_times([30, 50, 120]).mean())
+    with pytest.raises(ValueError, match="strictly increasing"):
+        metrics.return_times([50, 20])
+
+
 def test_latency_ratio_rejects_bad_steps():
     with pytest.raises(ValueError, match="strictly increasing"):
         metrics.latency_ratio([50, 20])

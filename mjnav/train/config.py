@@ -89,8 +89,10 @@ class A3CConfig:
     entropy_coef: float = 0.003
     # "linear": the entropy cost falls with the steps, to 0 at total_steps, like the learning
     # rate; "constant" keeps it.  With the constant cost the policy's entropy settles near 0.45
-    # nats from 450k steps on map 127 (map127_stage1_3seeds_seed*_progress.csv) while sampled
-    # actions walk 1.6x the shortest path (DI in map127_stage1_3seeds.md).
+    # nats from 450k steps on map 127 (map127_stage1_3seeds_seed*_progress.csv).  Annealed
+    # (seed 0, 1M steps) it ended at 0.38 and the usual trip to the goal got shorter, but as many
+    # trips were lost: evaluated reward 94.3 against 94.1 (benchmarks/results/learning/
+    # map127_trips.md), so the default stays constant.
     entropy_schedule: str = "constant"
     # Each depth term is a cross-entropy averaged over 64 cells (~2.08 nats at chance).  At
     # Mirowski's beta_d = 33 the two terms made 13-137 of the total loss against RL terms of
