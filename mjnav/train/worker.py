@@ -138,8 +138,9 @@ def worker_main(rank: int, incarnation: int, config_dict: dict, shared_model: Na
                 raise RuntimeError(f"injected fault ({FAULT_ENV}) in worker {rank} at update {updates}")
             sync_from(local, shared_model)
             ro = actor.collect(config.rollout)
+            step = global_step.value  # Before this update; both schedules read it.
             local.zero_grad(set_to_none=True)
-            losses, _, _ = learn(local, ro, config, global_step.value)
+            losses, _, _ = learn(local, ro, config, step)
             if updates == fault_update and fault_kind == "nan":
                 losses["total"] = losses["total"] * float("nan")
             losses["total"].backward()
@@ -153,8 +154,7 @@ def worker_main(rank: int, incarnation: int, config_dict: dict, shared_model: Na
                 messages.put(("nonfinite", rank, f"update {updates}: {cause}loss {loss_values['total']}, "
                                                  f"gradient norm {norm}; the update was not applied"))
                 break
-            if config.lr_schedule != "constant":
-                optimizer.set_lr(config.lr_at(global_step.value))
+            optimizer.set_lr(config.lr_at(step))
             before = [p.detach().clone() for p in shared_params] if report_deltas else None
             optimizer.step()
             with global_step.get_lock():
