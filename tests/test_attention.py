@@ -40,7 +40,6 @@ def _maps(model, ep, **kw):
 
 def _reference(model, ep, objective, gamma=0.9, bootstrap=0.5, zero_state=False):
     """Step-by-step autograd: step t's loss w.r.t. image t, the state of steps < t fixed."""
-    cfg = model.config
     values, states, state = [], [], model.initial_state(1)
     with torch.no_grad():  # First pass: the states and values (for the returns).
         for t in range(len(ep["rgb"])):

@@ -223,7 +223,6 @@ def test_n_step_returns_hand_computed():
 
 def test_losses_known_values_at_uniform_logits():
     from mjnav.agents.nav_a3c import NavA3COutput
-    cfg = NavA3CConfig()
     T, B = 2, 3
     out = NavA3COutput(torch.zeros(T, B, 4), torch.ones(T, B), torch.zeros(T, B, 64, 8),
                        torch.zeros(T, B, 64, 8), torch.zeros(T, B), state=())
