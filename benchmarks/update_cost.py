@@ -1,0 +1,106 @@
+"""Where a worker's time goes per agent step: one environment step against the network's share.
+
+    python benchmarks/update_cost.py [--envs 8 16] [--updates 20] [--bf16]
+
+In one process with one thread (a worker's setting), times the parts of an A3C update on a
+rollout of T = 10 steps in K environments, each per agent step (divided by T x K):
+
+* ``act``: the T batched acting forwards (:func:`mjnav.agents.nav_a3c.policy_step`, batch K);
+* ``learn``: :func:`mjnav.train.learner.learn`, the forward over (T + 1, K) and the losses;
+* ``backward`` and ``adam`` (:class:`mjnav.train.optim.SharedAdam`'s step);
+
+beside ``env``: one environment step (render, physics, task) of the same task alone.  The
+network's parts run on a rollout of recorded frames, so no environment competes for the cache.
+``bound`` = env / (env + act + learn + backward + adam) is the ratio to env-only that a worker
+could reach if nothing else cost time; benchmarks/train_speed.py measures the real one.
+``--bf16`` adds the learner's forward under ``torch.autocast("cpu", torch.bfloat16)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+import mjnav.suite
+from mjnav.agents.nav_a3c import NavA3C, policy_step
+from mjnav.train.config import A3CConfig
+from mjnav.train.learner import learn
+from mjnav.train.optim import SharedAdam
+from mjnav.train.rollout import BatchedActor
+
+T = 10
+MAP_ID = 127
+
+
+def _env_ms(seconds: float) -> float:
+    """Milliseconds per step of one environment of map 127 with random actions."""
+    env = mjnav.suite.load("nav_maze", "static_goal_static_spawn_static_map", {"map_id": MAP_ID})
+    rng = np.random.default_rng(0)
+    env.reset()
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        if env.step(np.int32(rng.integers(4))).last():
+            env.reset()
+        n += 1
+    env.close()
+    return 1e3 * (time.perf_counter() - t0) / n
+
+
+def _parts_ms(K: int, updates: int, bf16: bool) -> dict[str, float]:
+    """Milliseconds per agent step of each part of an update, K environments, T steps."""
+    config = A3CConfig(envs_per_worker=K, rollout=T)
+    envs = [config.task.load(seed) for seed in range(K)]
+    model = NavA3C(config.net)
+    actor = BatchedActor(envs, model, np.random.default_rng(0))
+    ro = actor.collect(T)  # Real frames, depth and labels for the learner.
+    for env in envs:
+        env.close()
+    optimizer = SharedAdam(model.parameters(), lr=config.lr)
+    times = {"act": 0.0, "learn": 0.0, "backward": 0.0, "adam": 0.0}
+    for i in range(updates + 2):  # The first two warm up.
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            state = ro.state0
+            for t in range(T):
+                _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
+        t1 = time.perf_counter()
+        model.zero_grad(set_to_none=True)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            losses, _, _ = learn(model, ro, config)
+        t2 = time.perf_counter()
+        losses["total"].backward()
+        t3 = time.perf_counter()
+        optimizer.step()
+        t4 = time.perf_counter()
+        if i >= 2:
+            for name, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                times[name] += dt
+    return {name: 1e3 * total / (updates * T * K) for name, total in times.items()}
+
+
+def main() -> None:
+    """Prints the table of per-step costs and the bound they set on the ratio to env-only."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", type=int, nargs="+", default=[8, 16])
+    parser.add_argument("--updates", type=int, default=20)
+    parser.add_argument("--env-seconds", type=float, default=10.0)
+    parser.add_argument("--bf16", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    env = _env_ms(args.env_seconds)
+    print(f"one environment step: {env:.3f} ms (torch {torch.__version__}, "
+          f"CPU capability {torch.backends.cpu.get_cpu_capability()})\n")
+    print("K   precision  act ms  learn ms  backward ms  adam ms  network ms  bound env/(env+network)")
+    for K in args.envs:
+        for bf16 in ([False, True] if args.bf16 else [False]):
+            p = _parts_ms(K, args.updates, bf16)
+            net = sum(p.values())
+            print(f"{K:<3} {'bf16' if bf16 else 'fp32':<10} {p['act']:6.3f}  {p['learn']:8.3f}  "
+                  f"{p['backward']:11.3f}  {p['adam']:7.3f}  {net:10.3f}  {env / (env + net):.2f}")
+
+
+if __name__ == "__main__":
+    main()
