@@ -59,6 +59,9 @@ class A3CConfig:
     # 0.57-0.72 over three runs; one acting forward costs
     # about the same at batch 1 and 8 (its weights, ~6 MB, dominate), so the larger batch is
     # nearly free.  Run-to-run noise on this machine class is +-15% (env-only 430-640 steps/s).
+    # K=16 ran 14% faster again but learned worse per agent step (half the updates): on map 127
+    # one seed of two stayed near the uniform policy for 600k steps
+    # (benchmarks/results/learning/map127_stage1_k16.md).
     envs_per_worker: int = 8
     seed: int = 0                   # Model init, and with the worker index every worker's streams.
 
