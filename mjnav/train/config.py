@@ -88,7 +88,9 @@ class A3CConfig:
     # which let the policy entropy fall from 1.39 to 0.32 nats by 452k steps
     # (benchmarks/results/learning/map127_static_progress.csv) before the goal was found on most
     # maps.  0.01 with scaled rewards (Atari's, against dense rewards) kept the policy uniform:
-    # entropy still 1.356 of 1.386 nats after 96k steps, no goal found.
+    # entropy still 1.356 of 1.386 nats after 96k steps, no goal found.  0.001 on map 169 found
+    # the goal about once per episode from 200k to 640k steps, then lost it: no goals at 2M
+    # (benchmarks/results/learning/map169_stage1_entropy001.md).
     entropy_coef: float = 0.003
     # "linear": the entropy cost falls with the steps, to 0 at total_steps, like the learning
     # rate; "constant" keeps it.  With the constant cost the policy's entropy settles near 0.45
