@@ -6,6 +6,9 @@ import json
 import resource
 import subprocess
 import sys
+import time
+
+import numpy as np
 
 
 def peak_rss_mb() -> float:
@@ -18,6 +21,18 @@ def run_part(script: str, *args) -> dict:
     out = subprocess.run([sys.executable, script, "--part", *map(str, args)],
                          check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def random_steps(env, rng, steps: int | None = None, seconds: float | None = None) -> tuple[int, float]:
+    """Steps ``env`` with random actions of ``rng`` (resetting at episode ends), for ``steps``
+    steps or ``seconds`` of wall time; returns ``(steps taken, seconds)``."""
+    actions = env.action_spec().num_values
+    n, t0 = 0, time.perf_counter()
+    while (n < steps) if steps is not None else (time.perf_counter() - t0 < seconds):
+        if env.step(np.int32(rng.integers(actions))).last():
+            env.reset()
+        n += 1
+    return n, time.perf_counter() - t0
 
 
 def mark(ok: bool) -> str:

@@ -24,7 +24,7 @@ import os
 import tempfile
 import time
 
-from common import mark, peak_rss_mb, run_part
+from common import mark, peak_rss_mb, random_steps, run_part
 
 TARGETS = {"ratio_to_env": 0.70, "worker_mb": 800.0}
 IMAGE_SIZE = 84
@@ -42,17 +42,11 @@ def _env_process(rank: int, seconds: float, image_size: int, start_at: float, ou
                                                "random": rank})
     rng = np.random.default_rng(rank)
     env.reset()
-    for _ in range(100):  # Warm-up.
-        if env.step(np.int32(rng.integers(4))).last():
-            env.reset()
+    random_steps(env, rng, steps=100)  # Warm-up.
     while time.time() < start_at:
         time.sleep(0.01)
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        if env.step(np.int32(rng.integers(4))).last():
-            env.reset()
-        n += 1
-    out.put((n, time.perf_counter() - t0, peak_rss_mb()))
+    n, elapsed = random_steps(env, rng, seconds=seconds)
+    out.put((n, elapsed, peak_rss_mb()))
     env.close()
 
 

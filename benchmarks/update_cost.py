@@ -9,7 +9,8 @@ rollout of T = 10 steps in K environments, each per agent step (divided by T x K
 * ``learn``: :func:`mjnav.train.learner.learn`, the forward over (T + 1, K) and the losses;
 * ``backward`` and ``adam`` (:class:`mjnav.train.optim.SharedAdam`'s step);
 
-beside ``env``: one environment step (render, physics, task) of the same task alone.  The
+beside ``env``: one environment step (render, physics, task) of the same task (the default,
+map 127 at 84x84) alone.  The
 network's parts run on a rollout of recorded frames, so no environment competes for the cache.
 ``bound`` = env / (env + act + learn + backward + adam) is the ratio to env-only that a worker
 could reach if nothing else cost time; benchmarks/train_speed.py measures the real one.
@@ -23,8 +24,8 @@ import time
 
 import numpy as np
 import torch
+from common import random_steps
 
-import mjnav.suite
 from mjnav.agents.nav_a3c import NavA3C, policy_step
 from mjnav.train.config import A3CConfig
 from mjnav.train.learner import learn
@@ -32,21 +33,15 @@ from mjnav.train.optim import SharedAdam
 from mjnav.train.rollout import BatchedActor
 
 T = 10
-MAP_ID = 127
 
 
 def _env_ms(seconds: float) -> float:
-    """Milliseconds per step of one environment of map 127 with random actions."""
-    env = mjnav.suite.load("nav_maze", "static_goal_static_spawn_static_map", {"map_id": MAP_ID})
-    rng = np.random.default_rng(0)
+    """Milliseconds per step of one environment of the default task with random actions."""
+    env = A3CConfig().task.load(0)
     env.reset()
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        if env.step(np.int32(rng.integers(4))).last():
-            env.reset()
-        n += 1
+    n, elapsed = random_steps(env, np.random.default_rng(0), seconds=seconds)
     env.close()
-    return 1e3 * (time.perf_counter() - t0) / n
+    return 1e3 * elapsed / n
 
 
 def _parts_ms(K: int, updates: int, bf16: bool) -> dict[str, float]:
