@@ -311,6 +311,7 @@ _TRAIN_TASK_FIELDS = {"task": "stage", "map_set": "map_set", "map": "map_id", "i
 _TRAIN_FIELDS = {"seed": "seed", "steps": "total_steps",
                  "workers": "workers", "envs_per_worker": "envs_per_worker", "rollout": "rollout",
                  "gamma": "gamma", "gae_lambda": "gae_lambda", "reward_scale": "reward_scale",
+                 "wall_penalty_weight": "wall_penalty_weight",
                  "entropy_coef": "entropy_coef", "optimizer": "optimizer", "lr": "lr",
                  "lr_schedule": "lr_schedule", "entropy_schedule": "entropy_schedule",
                  "grad_clip": "max_grad_norm",
@@ -373,6 +374,9 @@ def add_train(subparsers) -> None:
                    help=f"GAE lambda, 1 for plain n-step returns (default: {d['gae_lambda']})")
     t.add_argument("--reward-scale", metavar="S", type=float, default=None,
                    help=f"rewards are multiplied by S in the returns (default: {d['reward_scale']})")
+    t.add_argument("--wall-penalty-weight", metavar="W", type=float, default=None,
+                   help=f"weight of the -0.2 wall penalty in the returns; the evaluated reward keeps "
+                        f"it (default: {d['wall_penalty_weight']})")
     t.add_argument("--entropy-coef", metavar="C", type=float, default=None,
                    help=f"entropy cost (default: {d['entropy_coef']})")
     t.add_argument("--entropy-schedule", choices=SCHEDULES, default=None,

@@ -56,8 +56,9 @@ class ScriptedEnv(dm_env.Environment):
             self.random = np.random.RandomState(7)
             self.last_events = StepEvents()
 
-    def __init__(self, length=3, final_discount=1.0, size=32):
+    def __init__(self, length=3, final_discount=1.0, size=32, wall_steps=()):
         self.length, self.final_discount, self.size = length, final_discount, size
+        self.wall_steps = set(wall_steps)  # Overall step numbers (1, 2, ...) that touch a wall.
         self.task = self.Task()
         self.t = self.k = 0
 
@@ -75,6 +76,7 @@ class ScriptedEnv(dm_env.Environment):
         self.t += 1
         self.k += 1
         reward = float(self.t)
+        self.task.last_events = StepEvents(wall=self.t in self.wall_steps)
         obs = self._obs(int(action), reward)
         if self.k == self.length:
             return dm_env.TimeStep(dm_env.StepType.LAST, reward, self.final_discount, obs)
@@ -129,8 +131,26 @@ def test_rollout_returns_hand_computed(final_discount):
     np.testing.assert_allclose(returns[3:, 1], [Q3, Q4], rtol=1e-5)
     every = np.stack([expected, [expected1[0], 2 + gamma * (3 + gamma * Q3), 3 + gamma * Q3, Q3, Q4]], 1)
     assert losses["value"].item() == pytest.approx(0.5 * np.mean((every - c) ** 2), rel=1e-5)
-    assert actor.pop_episodes() == [{"reward": 6.0, "goals": 0, "length": 3},
-                                    {"reward": 10.0, "goals": 0, "length": 4}]
+    assert actor.pop_episodes() == [{"reward": 6.0, "goals": 0, "wall_steps": 0, "length": 3},
+                                    {"reward": 10.0, "goals": 0, "wall_steps": 0, "length": 4}]
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.5, 1.0])
+def test_wall_penalty_weight_reweights_only_wall_steps(weight):
+    """Steps 2 and 3 touch a wall: their rewards in the returns move by (weight - 1) x -0.2."""
+    gamma, c = 0.9, 0.5
+    actor = BatchedActor([ScriptedEnv(length=10, wall_steps=(2, 3))], constant_value_model(c),
+                         np.random.default_rng(0))
+    ro = actor.collect(4)
+    assert ro.walls[:, 0].tolist() == [False, True, True, False]
+    _, returns, _ = learn(actor.model, ro, tiny_config(gamma=gamma, gae_lambda=1.0, reward_scale=1.0,
+                                                       wall_penalty_weight=weight))
+    shift = (weight - 1.0) * -0.2
+    r = [1.0, 2.0 + shift, 3.0 + shift, 4.0]
+    expected = [sum(gamma ** j * r[i + j] for j in range(4 - i)) + gamma ** (4 - i) * c for i in range(4)]
+    np.testing.assert_allclose(returns[:, 0], expected, rtol=1e-5)
+    actor.collect(6)                        # the episode's last step is step 10
+    assert actor.pop_episodes() == [{"reward": 55.0, "goals": 0, "wall_steps": 2, "length": 10}]
 
 
 def test_gae_hand_computed_and_lambda_one_is_n_step():

@@ -80,6 +80,14 @@ class A3CConfig:
     # value targets stay O(1) and the entropy cost below has the meaning it has on Atari, where
     # rewards are clipped to [-1, 1].
     reward_scale: float = 0.1
+    # The wall penalty's weight in the returns, relative to the environment's -0.2 per step
+    # touching a wall (the environment's reward, which the evaluation scores, is unchanged; 0
+    # trains on goals and apples only).  Over their first 100k steps, training episodes averaged
+    # -11 to -15 reward and 0.03-0.05 goals (maps 169 and 127), so the wall penalty is a dense
+    # cost a policy learns to avoid long before it finds a goal: on map 169 (entropy cost 0.001)
+    # the policy that lost the goal stayed inside 4-12 cells in 13 of 20 evaluated episodes
+    # (benchmarks/results/learning/map169_stage1_entropy001.md).
+    wall_penalty_weight: float = 1.0
 
     # --- loss weights ---------------------------------------------------------------------------
     value_coef: float = 0.5         # ikostrikov/pytorch-a3c and DeepMind's baseline cost 0.5.
@@ -155,7 +163,8 @@ class A3CConfig:
         for name in ("lr", "eps", "max_grad_norm", "log_interval_s", "checkpoint_interval_s",
                      "stall_timeout_s", "reward_scale"):
             setattr(self, name, check_number(name, getattr(self, name), 0.0, low_open=True))
-        for name in ("value_coef", "entropy_coef", "depth1_coef", "depth2_coef", "loop_coef"):
+        for name in ("value_coef", "entropy_coef", "depth1_coef", "depth2_coef", "loop_coef",
+                     "wall_penalty_weight"):
             setattr(self, name, check_number(name, getattr(self, name), 0.0))
         self.gamma = check_number("gamma", self.gamma, 0.0, 1.0, low_open=True)
         self.gae_lambda = check_number("gae_lambda", self.gae_lambda, 0.0, 1.0)  # 1: plain n-step returns.

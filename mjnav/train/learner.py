@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from mjnav.agents.nav_a3c import NavA3C, NavA3COutput, a3c_losses, depth_targets
+from mjnav.suite.nav_maze import WALL_PENALTY
 from mjnav.train.config import A3CConfig
 
 
@@ -62,7 +63,7 @@ def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
 
     The extra observation is the one after the rollout: its value is the bootstrap (detached);
     its other outputs are dropped.  Rewards are scaled by ``config.reward_scale`` in the
-    returns.  Returns ``(losses, returns, advantages)``: :func:`a3c_losses`' terms plus
+    returns, after the wall penalty is weighted by ``config.wall_penalty_weight``.  Returns ``(losses, returns, advantages)``: :func:`a3c_losses`' terms plus
     ``total`` (to backpropagate), and the (T, K) numpy targets used.
     """
     T = ro.actions.shape[0]
@@ -71,7 +72,8 @@ def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
                 torch.from_numpy(ro.prev_reward), ro.state0, done_mask=torch.from_numpy(ro.first),
                 velocity=torch.from_numpy(ro.velocity) if net.velocity_input else None)
     values = out.value.detach().double().numpy()
-    returns, advantages = gae_returns(ro.rewards * config.reward_scale, ro.ended, ro.final_values,
+    rewards = ro.rewards + (config.wall_penalty_weight - 1.0) * WALL_PENALTY * ro.walls
+    returns, advantages = gae_returns(rewards * config.reward_scale, ro.ended, ro.final_values,
                                       values[:T], values[T], config.gamma, config.gae_lambda)
     head = NavA3COutput(*(None if v is None else v[:T] for v in out[:5]), state=out.state)
     depth = depth_targets(ro.depth[:T], net) if (net.depth1 or net.depth2) else None

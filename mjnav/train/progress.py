@@ -15,14 +15,15 @@ from mjnav.agents.nav_a3c import LOSS_TERMS
 LOSS_NAMES = ("total", *LOSS_TERMS)
 
 PROGRESS_FIELDS = ("step", "wall_time", "steps_per_s", "updates", "episodes", "episode_reward",
-                   "goals", "episode_length", *(f"loss_{k}" for k in LOSS_NAMES), "grad_norm",
+                   "goals", "wall_steps", "episode_length", *(f"loss_{k}" for k in LOSS_NAMES), "grad_norm",
                    "grad_clipped", "loop_positive", "worker_restarts")
 
 
 class RunLog:
     """progress.csv, TensorBoard and the progress bar (or a line per interval off a terminal).
 
-    One row per log interval: the interval's mean episode reward, goals and length, mean loss
+    One row per log interval: the interval's mean episode reward, goals, steps touching a wall
+    and length, mean loss
     terms, mean gradient norm and the fraction of updates the clip shortened, the fraction of
     positive loop-closure labels, and agent steps/s.
     """
@@ -53,7 +54,7 @@ class RunLog:
         self._reset_interval()
 
     def _reset_interval(self):
-        self.ep = {"reward": [], "goals": [], "length": []}
+        self.ep = {"reward": [], "goals": [], "wall_steps": [], "length": []}
         self.loss_sums = dict.fromkeys(LOSS_NAMES, 0.0)
         self.norm_sum = self.clipped = self.loop_sum = 0.0
         self.n_updates = 0
@@ -63,7 +64,7 @@ class RunLog:
         return self.wall_offset + time.monotonic() - self.t0
 
     def episode(self, stats: dict):
-        """Adds a finished episode (its reward, goals and length) to the interval."""
+        """Adds a finished episode (its reward, goals, wall steps and length) to the interval."""
         for k in self.ep:
             self.ep[k].append(stats[k])
         self.recent.append(stats["reward"])
@@ -98,6 +99,7 @@ class RunLog:
         row = {"step": step, "wall_time": round(self.wall_time(), 3), "steps_per_s": round(sps, 2),
                "updates": totals["updates"], "episodes": totals["episodes"],
                "episode_reward": mean(self.ep["reward"]), "goals": mean(self.ep["goals"]),
+               "wall_steps": mean(self.ep["wall_steps"]),
                "episode_length": mean(self.ep["length"]),
                **{f"loss_{k}": (self.loss_sums[k] / n if n else "") for k in LOSS_NAMES},
                "grad_norm": self.norm_sum / n if n else "", "grad_clipped": self.clipped / n if n else "",

@@ -26,7 +26,8 @@ class Rollout:
     whole rollout into depth classes in one call), ``prev_action``, ``prev_reward``,
     ``velocity`` (network features; zeros unless the model takes them), ``first`` (the step starts an episode: the learner's
     done_mask) and ``loop`` (loop-closure labels).  Per step, (T, K): ``actions``, ``rewards``
-    (raw), ``ended`` (the episode ended at this step), ``final_values`` (where ended: the env's
+    (raw), ``walls`` (the agent touched a wall in this step), ``ended`` (the episode ended at
+    this step), ``final_values`` (where ended: the env's
     discount x V(final observation), the time-limit bootstrap; 0 for a true terminal).
     ``state0``: the LSTM state before step 0, each (K, hidden).
     """
@@ -40,6 +41,7 @@ class Rollout:
     loop: np.ndarray
     actions: np.ndarray
     rewards: np.ndarray
+    walls: np.ndarray
     ended: np.ndarray
     final_values: np.ndarray
     state0: State
@@ -52,7 +54,8 @@ class Rollout:
                    prev_action=np.zeros((T + 1, K), np.int64), prev_reward=np.zeros((T + 1, K), np.float32),
                    velocity=np.zeros((T + 1, K, 3), np.float32), first=np.zeros((T + 1, K), bool),
                    loop=np.zeros((T + 1, K), np.float32), actions=np.zeros((T, K), np.int64),
-                   rewards=np.zeros((T, K), np.float64), ended=np.zeros((T, K), bool),
+                   rewards=np.zeros((T, K), np.float64), walls=np.zeros((T, K), bool),
+                   ended=np.zeros((T, K), bool),
                    final_values=np.zeros((T, K), np.float64), state0=state0)
 
     @property
@@ -64,7 +67,8 @@ class Rollout:
 class BatchedActor:
     """A worker's K environments between rollouts, acted on by one model.
 
-    Finished episodes pile up in ``episodes`` as ``{"reward", "goals", "length"}`` dicts.  The
+    Finished episodes pile up in ``episodes`` as ``{"reward", "goals", "wall_steps", "length"}``
+    dicts (``wall_steps``: steps spent touching a wall).  The
     model must be synced with the shared weights before each :meth:`collect`.
     """
 
@@ -78,6 +82,7 @@ class BatchedActor:
         self.timesteps = [env.reset() for env in self.envs]
         self.episode_reward = np.zeros(K)
         self.episode_goals = np.zeros(K, np.int64)
+        self.episode_walls = np.zeros(K, np.int64)
         self.episode_length = np.zeros(K, np.int64)
         self.episodes: list[dict] = []
         self._loop_label = self.loop.add(self._positions())
@@ -120,9 +125,11 @@ class BatchedActor:
                     ro.rewards[t, k] = ts.reward
                     events = env.task.last_events
                     self.episode_goals[k] += int(events.goal)
+                    ro.walls[t, k] = events.wall
                     respawned[k] = events.respawn_position is not None
                     ro.ended[t, k] = ts.last()
                 self.episode_reward += ro.rewards[t]
+                self.episode_walls += ro.walls[t]
                 self.episode_length += 1
                 if ro.ended[t].any():
                     self._end_episodes(ro, t, np.flatnonzero(ro.ended[t]))
@@ -147,10 +154,12 @@ class BatchedActor:
         for k in rows:
             self.episodes.append({"reward": float(self.episode_reward[k]),
                                   "goals": int(self.episode_goals[k]),
+                                  "wall_steps": int(self.episode_walls[k]),
                                   "length": int(self.episode_length[k])})
             self.timesteps[k] = self.envs[k].reset()
         self.episode_reward[rows] = 0.0
         self.episode_goals[rows] = 0
+        self.episode_walls[rows] = 0
         self.episode_length[rows] = 0
         keep = torch.ones(len(self.envs), 1)
         keep[torch.as_tensor(rows)] = 0.0
