@@ -15,6 +15,7 @@ import pytest
 from mjnav import cli, experiments
 from mjnav.world import maps
 from mjnav.backends import LocalBackend
+from mjnav.train import A3CConfig
 from mjnav.experiments import (LEARNER, RANDOM_MAP_STAGE, STAGES, expand, load_preset,
                                parse_preset, run_suite)
 
@@ -320,7 +321,8 @@ def test_learner_trial_trains_evaluates_and_resumes(tmp_path):
     assert [(s["label"], s["checkpoint"], s["map_id"], s["image_size"]) for s in strips] == [
         ("own-map", result["checkpoint"], 127, 32)]
     log_text = (root / "trials" / learner.id / "log.txt").read_text()
-    assert "1 workers x 8 environments" in log_text                 # the trainer's own log lines
+    k = A3CConfig().envs_per_worker
+    assert f"1 workers x {k} environments" in log_text              # the trainer's own log lines
     assert max(int(n) for n in re.findall(r"^step (\d+) \|", log_text, re.M)) >= 200
 
     # Lose the result and the evaluation: the rerun evaluates again but does not retrain.

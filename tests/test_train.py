@@ -719,7 +719,9 @@ def test_short_training_beats_random(tmp_path):
     from mjnav.agents.base import RandomAgent
 
     episodes = 10
+    # 10-step rollouts: 1500 updates in 30k steps (the default 40 gives 375, too few here).
     config = tiny_config(workers=2, total_steps=30_000, eval_episodes=episodes, log_interval_s=5.0,
+                         rollout=10, gae_lambda=0.95,
                          task=TaskSpec(STAGE, image_size=32, maze=CORRIDOR, episode_steps=200))
     summary = train(config, tmp_path / "run", show_progress=False)
     trained = summary["eval"]["reward"]

@@ -53,29 +53,33 @@ class A3CConfig:
     # --- length and parallelism -----------------------------------------------------------------
     total_steps: int = 2_000_000    # Agent steps summed over workers and their environments.
     workers: int = 2                # Worker processes: one per core of the 2-core machine class.
-    # Environments each worker steps in lockstep, with one batched forward per step.  Measured by
-    # benchmarks/train_speed.py (2 workers, map 127, agent steps/s beside env-only in the same
+    # Environments each worker steps in lockstep, with one batched forward per step.  Speed,
+    # measured by benchmarks/train_speed.py (2 workers, agent steps/s beside env-only in the same
     # run; benchmarks/results/train_speed.md): K=1 0.28-0.39 of env-only, K=4 0.51-0.60, K=8
-    # 0.57-0.72 over three runs; one acting forward costs
-    # about the same at batch 1 and 8 (its weights, ~6 MB, dominate), so the larger batch is
-    # nearly free.  Run-to-run noise on this machine class is +-15% (env-only 430-640 steps/s).
-    # K=16 ran 14% faster again but learned worse per agent step (half the updates): on map 127
-    # one seed of two stayed near the uniform policy for 600k steps
-    # (benchmarks/results/learning/map127_stage1_k16.md).
-    envs_per_worker: int = 8
+    # 0.53-0.72, K=16 0.60-0.68; on the faster-rendering machine K=2 with 40-step rollouts 0.46
+    # against K=8's 0.55.  Learning decides, through the rollout below: at a fixed batch of 80
+    # samples (the size lr is set for) fewer environments mean longer rollouts, and K=2 x 40
+    # steps beat K=8 x 10 on maps 127 (median of 3 seeds 102.7 against 91.7 at 1M steps) and 169
+    # (65.0 against -0.1 at 2M) (benchmarks/results/learning/map127_stage1_rollout40.md,
+    # map169_stage1_rollout40.md).  K=16 x 10 halved the updates per agent step and learned worse
+    # (map127_stage1_k16.md).
+    envs_per_worker: int = 2
     seed: int = 0                   # Model init, and with the worker index every worker's streams.
 
     # --- returns --------------------------------------------------------------------------------
-    # Steps per environment per update (Mnih et al.: 5 on Atari, 20 for DMLab navigation).  10
-    # with 8 environments makes batches of 80 samples, the size that lr below is set for; the
-    # GAE horizon 1 / (1 - gamma * lambda) is ~17 steps and the value bootstrap carries credit
-    # beyond the rollout.
-    rollout: int = 10
+    # Steps per environment per update (Mnih et al.: 5 on Atari, 20 for DMLab navigation).  A
+    # goal's reward reaches at most this many steps back directly; beyond that, credit has to come
+    # through the value bootstrap, which learns slowly where goals are rare (one every 3000-7500
+    # agent steps on map 169 early on).  40 is about half the 70-step shortest trip on maps 127 and
+    # 169: with 10 (and 8 environments) map 169 was never learned, with 40 (and 2) it was
+    # (benchmarks/results/learning/map169_stage1_rollout40.md).
+    rollout: int = 40
     gamma: float = 0.99             # Mnih et al.
-    # GAE(lambda) (Schulman et al. 2016) instead of plain n-step returns (lambda = 1): goal paths
-    # are 69-130 steps on the paper's maps, which plain 20-step returns cross only in 4-6
-    # bootstrap hops; lambda = 0.95 is the common choice.
-    gae_lambda: float = 0.95
+    # Plain n-step returns (lambda = 1, Mnih et al.'s A3C) over the 40-step rollout: the
+    # rollout-40 runs above used them.  GAE(0.95) (Schulman et al. 2016; one flag) weighs a
+    # reward 20 steps back by ~0.3 and so shortens the reach the long rollout buys; it was the
+    # default with 10-step rollouts.
+    gae_lambda: float = 1.0
     # Rewards are multiplied by this in the returns (not in the env): a goal's +10 becomes 1, so
     # value targets stay O(1) and the entropy cost below has the meaning it has on Atari, where
     # rewards are clipped to [-1, 1].
