@@ -88,9 +88,11 @@ class A3CConfig:
     # touching a wall (the environment's reward, which the evaluation scores, is unchanged; 0
     # trains on goals and apples only).  Over their first 100k steps, training episodes averaged
     # -11 to -15 reward and 0.03-0.05 goals (maps 169 and 127), so the wall penalty is a dense
-    # cost a policy learns to avoid long before it finds a goal: on map 169 (entropy cost 0.001)
-    # the policy that lost the goal stayed inside 4-12 cells in 13 of 20 evaluated episodes
-    # (benchmarks/results/learning/map169_stage1_entropy001.md).
+    # cost a policy learns to avoid long before it finds a goal (on map 169, entropy cost 0.001,
+    # the policy that lost the goal stayed inside 4-12 cells in 13 of 20 evaluated episodes).
+    # Measured, 0 did not help: map 127, seed 0, 1M steps, 96.5 against 94.1 with the penalty,
+    # the early policy leaning on walls instead (benchmarks/results/learning/map127_stage1_wall0.md);
+    # map 169 was learned by the longer rollout below with the penalty.  So the paper's 1.
     wall_penalty_weight: float = 1.0
 
     # --- loss weights ---------------------------------------------------------------------------

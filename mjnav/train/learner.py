@@ -62,9 +62,10 @@ def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
     ``step``: the agent steps taken so far, for the scheduled entropy cost.
 
     The extra observation is the one after the rollout: its value is the bootstrap (detached);
-    its other outputs are dropped.  Rewards are scaled by ``config.reward_scale`` in the
-    returns, after the wall penalty is weighted by ``config.wall_penalty_weight``.  Returns ``(losses, returns, advantages)``: :func:`a3c_losses`' terms plus
-    ``total`` (to backpropagate), and the (T, K) numpy targets used.
+    its other outputs are dropped.  In the returns the wall penalty is weighted by
+    ``config.wall_penalty_weight`` and the rewards are scaled by ``config.reward_scale``.
+    Returns ``(losses, returns, advantages)``: :func:`a3c_losses`' terms plus ``total`` (to
+    backpropagate), and the (T, K) numpy targets used.
     """
     T = ro.actions.shape[0]
     net = model.config

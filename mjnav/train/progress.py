@@ -15,17 +15,16 @@ from mjnav.agents.nav_a3c import LOSS_TERMS
 LOSS_NAMES = ("total", *LOSS_TERMS)
 
 PROGRESS_FIELDS = ("step", "wall_time", "steps_per_s", "updates", "episodes", "episode_reward",
-                   "goals", "wall_steps", "episode_length", *(f"loss_{k}" for k in LOSS_NAMES), "grad_norm",
-                   "grad_clipped", "loop_positive", "worker_restarts")
+                   "goals", "wall_steps", "episode_length", *(f"loss_{k}" for k in LOSS_NAMES),
+                   "grad_norm", "grad_clipped", "loop_positive", "worker_restarts")
 
 
 class RunLog:
     """progress.csv, TensorBoard and the progress bar (or a line per interval off a terminal).
 
     One row per log interval: the interval's mean episode reward, goals, steps touching a wall
-    and length, mean loss
-    terms, mean gradient norm and the fraction of updates the clip shortened, the fraction of
-    positive loop-closure labels, and agent steps/s.
+    and length, mean loss terms, mean gradient norm and the fraction of updates the clip
+    shortened, the fraction of positive loop-closure labels, and agent steps/s.
     """
 
     def __init__(self, out: Path, total_steps: int, start_step: int, wall_offset: float,

@@ -27,8 +27,8 @@ class Rollout:
     ``velocity`` (network features; zeros unless the model takes them), ``first`` (the step starts an episode: the learner's
     done_mask) and ``loop`` (loop-closure labels).  Per step, (T, K): ``actions``, ``rewards``
     (raw), ``walls`` (the agent touched a wall in this step), ``ended`` (the episode ended at
-    this step), ``final_values`` (where ended: the env's
-    discount x V(final observation), the time-limit bootstrap; 0 for a true terminal).
+    this step), ``final_values`` (where ended: the env's discount x V(final observation), the
+    time-limit bootstrap; 0 for a true terminal).
     ``state0``: the LSTM state before step 0, each (K, hidden).
     """
 
@@ -68,8 +68,8 @@ class BatchedActor:
     """A worker's K environments between rollouts, acted on by one model.
 
     Finished episodes pile up in ``episodes`` as ``{"reward", "goals", "wall_steps", "length"}``
-    dicts (``wall_steps``: steps spent touching a wall).  The
-    model must be synced with the shared weights before each :meth:`collect`.
+    dicts (``wall_steps``: steps spent touching a wall).  The model must be synced with the
+    shared weights before each :meth:`collect`.
     """
 
     def __init__(self, envs, model: NavA3C, rng: np.random.Generator):
