@@ -1,17 +1,17 @@
 """Where a worker's time goes per agent step: one environment step against the network's share.
 
-    python benchmarks/update_cost.py [--envs 8 16] [--updates 20] [--bf16]
+    python benchmarks/update_cost.py [--envs 2 8] [--rollout T] [--updates 20] [--bf16]
 
 In one process with one thread (a worker's setting), times the parts of an A3C update on a
-rollout of T = 10 steps in K environments, each per agent step (divided by T x K):
+rollout of T steps (default: A3CConfig's) in K environments, each per agent step (divided by
+T x K):
 
 * ``act``: the T batched acting forwards (:func:`mjnav.agents.nav_a3c.policy_step`, batch K);
 * ``learn``: :func:`mjnav.train.learner.learn`, the forward over (T + 1, K) and the losses;
 * ``backward`` and ``adam`` (:class:`mjnav.train.optim.SharedAdam`'s step);
 
 beside ``env``: one environment step (render, physics, task) of the same task (the default,
-map 127 at 84x84) alone.  The
-network's parts run on a rollout of recorded frames, so no environment competes for the cache.
+map 127 at 84x84) alone.  The network's parts run on a rollout of recorded frames, so no environment competes for the cache.
 ``bound`` = env / (env + act + learn + backward + adam) is the ratio to env-only that a worker
 could reach if nothing else cost time; benchmarks/train_speed.py measures the real one.
 ``--bf16`` adds the learner's forward under ``torch.autocast("cpu", torch.bfloat16)``.
@@ -32,9 +32,6 @@ from mjnav.train.learner import learn
 from mjnav.train.optim import SharedAdam
 from mjnav.train.rollout import BatchedActor
 
-T = 10
-
-
 def _env_ms(seconds: float) -> float:
     """Milliseconds per step of one environment of the default task with random actions."""
     env = A3CConfig().task.load(0)
@@ -44,7 +41,7 @@ def _env_ms(seconds: float) -> float:
     return 1e3 * elapsed / n
 
 
-def _parts_ms(K: int, updates: int, bf16: bool) -> dict[str, float]:
+def _parts_ms(K: int, T: int, updates: int, bf16: bool) -> dict[str, float]:
     """Milliseconds per agent step of each part of an update, K environments, T steps."""
     config = A3CConfig(envs_per_worker=K, rollout=T)
     envs = [config.task.load(seed) for seed in range(K)]
@@ -79,7 +76,9 @@ def _parts_ms(K: int, updates: int, bf16: bool) -> dict[str, float]:
 def main() -> None:
     """Prints the table of per-step costs and the bound they set on the ratio to env-only."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--envs", type=int, nargs="+", default=[8, 16])
+    parser.add_argument("--envs", type=int, nargs="+", default=[2, 8])
+    parser.add_argument("--rollout", type=int, default=A3CConfig().rollout,
+                        help="steps per environment per update (default: A3CConfig's)")
     parser.add_argument("--updates", type=int, default=20)
     parser.add_argument("--env-seconds", type=float, default=10.0)
     parser.add_argument("--bf16", action="store_true")
@@ -88,10 +87,11 @@ def main() -> None:
     env = _env_ms(args.env_seconds)
     print(f"one environment step: {env:.3f} ms (torch {torch.__version__}, "
           f"CPU capability {torch.backends.cpu.get_cpu_capability()})\n")
+    print(f"rollout T = {args.rollout}")
     print("K   precision  act ms  learn ms  backward ms  adam ms  network ms  bound env/(env+network)")
     for K in args.envs:
         for bf16 in ([False, True] if args.bf16 else [False]):
-            p = _parts_ms(K, args.updates, bf16)
+            p = _parts_ms(K, args.rollout, args.updates, bf16)
             net = sum(p.values())
             print(f"{K:<3} {'bf16' if bf16 else 'fp32':<10} {p['act']:6.3f}  {p['learn']:8.3f}  "
                   f"{p['backward']:11.3f}  {p['adam']:7.3f}  {net:10.3f}  {env / (env + net):.2f}")
