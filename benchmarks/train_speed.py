@@ -1,13 +1,14 @@
 """Training speed: A3C agent steps/s for K environments per worker, beside env-only steps/s, and memory.
 
     python benchmarks/train_speed.py [--seconds 60] [--env-seconds 20] [--workers 2] [--envs 1 4 8 16]
+                                     [--envs 2 8/4 --rollout 40]
 
 In fresh processes of this same run:
 
 * ``env``: N processes stepping the environment with random actions (no model), the ceiling
   that training is measured against;
-* ``train``: :func:`mjnav.train.train` with N workers of K environments each for ``--seconds``
-  at 84x84 on 09x09 map 127 (static goal, spawn and map), full NavA3C+D1D2L.  Agent steps/s is
+* ``train``: :func:`mjnav.train.train` with N workers of K environments each (``K/G``: learned
+  in G updates per rollout, ``A3CConfig.update_groups``) for ``--seconds`` at 84x84 on 09x09 map 127 (static goal, spawn and map), full NavA3C+D1D2L.  Agent steps/s is
   read from progress.csv between the first row with steps (workers started) and the last row
   before the stop; peak RSS is each worker's own (``ru_maxrss``).
 
@@ -68,13 +69,13 @@ def part_env(processes: int, seconds: float, image_size: int) -> dict:
             "peak_mb": max(mb for _, _, mb in results)}
 
 
-def part_train(workers: int, envs: int, rollout: int, seconds: float, image_size: int) -> dict:
+def part_train(workers: int, envs: int, groups: int, rollout: int, seconds: float, image_size: int) -> dict:
     """A3C agent steps/s with ``workers`` workers of ``envs`` environments, and their peak RSS."""
     from mjnav.suite import TaskSpec
     from mjnav.train import A3CConfig, train
 
     config = A3CConfig(task=TaskSpec(STAGE, map_id=MAP_ID, image_size=image_size), workers=workers,
-                       envs_per_worker=envs, rollout=rollout, total_steps=10**9, log_interval_s=5.0,
+                       envs_per_worker=envs, update_groups=groups, rollout=rollout, total_steps=10**9, log_interval_s=5.0,
                        checkpoint_interval_s=10**6, eval_episodes=0)
     with tempfile.TemporaryDirectory() as tmp:
         summary = train(config, os.path.join(tmp, "run"), show_progress=False, time_limit_s=seconds)
@@ -88,14 +89,32 @@ def part_train(workers: int, envs: int, rollout: int, seconds: float, image_size
             "main_peak_mb": peak_rss_mb()}
 
 
+def _k_and_groups(text: str) -> tuple[int, int]:
+    """"K" -> (K, 1); "K/G" -> (K, G)."""
+    k, _, g = text.partition("/")
+    return int(k), int(g or 1)
+
+
+def _envs(text: str) -> str:
+    """argparse type of ``--envs``: K or K/G, positive integers with G dividing K."""
+    try:
+        k, g = _k_and_groups(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not K or K/G (positive integers)") from None
+    if k < 1 or g < 1 or k % g:
+        raise argparse.ArgumentTypeError(f"{text!r}: K and G must be positive and G must divide K")
+    return text
+
+
 def main() -> None:
     """Runs every part in a fresh process and prints one table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="training seconds per row")
     parser.add_argument("--env-seconds", type=float, default=20.0, help="env-only timed seconds")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--envs", type=int, nargs="+", default=[1, 4, 8, 16],
-                        help="environments per worker, one row each")
+    parser.add_argument("--envs", type=_envs, nargs="+", default=["1", "4", "8", "16"],
+                        help="environments per worker, one row each; K/G learns each rollout in "
+                             "G updates")
     parser.add_argument("--rollout", type=int, default=None,
                         help="steps per environment per update (default: A3CConfig's)")
     parser.add_argument("--image-size", type=int, default=IMAGE_SIZE)
@@ -106,8 +125,8 @@ def main() -> None:
         if name == "env":
             result = part_env(int(numbers[0]), float(numbers[1]), int(numbers[2]))
         else:
-            result = part_train(int(numbers[0]), int(numbers[1]), int(numbers[2]), float(numbers[3]),
-                                int(numbers[4]))
+            result = part_train(int(numbers[0]), int(numbers[1]), int(numbers[2]), int(numbers[3]),
+                                float(numbers[4]), int(numbers[5]))
         print(json.dumps(result))
         return
 
@@ -120,7 +139,8 @@ def main() -> None:
           f"{os.cpu_count()} CPUs; rollout {rollout}; load average before: "
           f"{load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     env_before = run_part(__file__, "env", n, args.env_seconds, args.image_size)
-    rows = [(k, run_part(__file__, "train", n, k, rollout, args.seconds, args.image_size)) for k in args.envs]
+    rows = [(k, run_part(__file__, "train", n, *_k_and_groups(k), rollout, args.seconds, args.image_size))
+            for k in args.envs]
     env_after = run_part(__file__, "env", n, args.env_seconds, args.image_size)
     env_sps = (env_before["steps_per_s"] + env_after["steps_per_s"]) / 2
     print(f"\nenv-only, {n} processes: {env_before['steps_per_s']:.0f} steps/s before the training rows, "

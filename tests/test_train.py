@@ -153,6 +153,31 @@ def test_wall_penalty_weight_reweights_only_wall_steps(weight):
     assert actor.pop_episodes() == [{"reward": 55.0, "goals": 0, "wall_steps": 2, "length": 10}]
 
 
+def test_a_split_rollout_is_what_its_environments_alone_give():
+    """Each group of a split rollout learns as if its environments had been the only ones: the
+    same returns and, the groups being equal in size, losses whose mean is the whole rollout's."""
+    envs = [ScriptedEnv(length=n) for n in (3, 4, 5, 6)]
+    model = NavA3C(NavA3CConfig(image_size=32))
+    ro = BatchedActor(envs, model, np.random.default_rng(0)).collect(7)
+    config = tiny_config(envs_per_worker=4, update_groups=2)
+    whole, returns, _ = learn(model, ro, config)
+    parts = ro.split(2)
+    assert [p.actions.shape for p in parts] == [(7, 2), (7, 2)] and sum(p.steps for p in parts) == ro.steps
+    for g, part in enumerate(parts):
+        np.testing.assert_array_equal(part.rgb, ro.rgb[:, 2 * g:2 * g + 2])
+        torch.testing.assert_close(part.state0[1], ro.state0[1][2 * g:2 * g + 2])
+        _, part_returns, _ = learn(model, part, config)
+        np.testing.assert_allclose(part_returns, returns[:, 2 * g:2 * g + 2], rtol=1e-5)
+    split = [learn(model, part, config)[0] for part in parts]
+    for term in ("policy", "value", "entropy", "depth1", "loop", "total"):
+        mean = (split[0][term].item() + split[1][term].item()) / 2
+        assert mean == pytest.approx(whole[term].item(), rel=1e-4, abs=1e-6), term
+    with pytest.raises(ValueError, match="cannot split a rollout of 4 environments into 3 groups"):
+        ro.split(3)
+    with pytest.raises(ValueError, match=r"update_groups must divide envs_per_worker \(4\), got 3"):
+        tiny_config(envs_per_worker=4, update_groups=3)
+
+
 def test_gae_hand_computed_and_lambda_one_is_n_step():
     r, v, gamma, lam = np.array([1.0, 0.0, 2.0]), np.array([0.5, 0.2, 0.1]), 0.9, 0.8
     ended = np.array([False, True, False])
@@ -339,6 +364,35 @@ def test_two_real_workers_each_update_the_shared_model():
     assert all(float(st["exp_avg_sq"].abs().sum()) > 0 for st in optimizer.state)
     assert global_step.value == 2 * config.batch_size
 
+
+
+def test_a_worker_with_update_groups_makes_that_many_updates_per_rollout():
+    """K=2 in 2 groups: two updates of one environment's rollout each, both applied to the shared
+    model, each counting rollout x 1 agent steps."""
+    config = tiny_config(update_groups=2, total_steps=10**6)
+    assert config.batch_size == config.rollout
+    shared, optimizer = restore_training_state(config, None)
+    ctx = torch.multiprocessing.get_context(START_METHOD)
+    global_step, messages, stop = ctx.Value("q", 0), ctx.Queue(), ctx.Event()
+    proc = start_worker(ctx, 0, 0, config, shared, optimizer, global_step, messages, stop,
+                        max_updates=2, report_deltas=True)
+    updates = []
+    while True:
+        kind, _, payload = messages.get(timeout=120)
+        if kind == "error":
+            pytest.fail(payload)
+        if kind == "update":
+            updates.append(payload)
+        if kind == "done":
+            break
+    proc.join(timeout=30)
+    assert proc.exitcode == 0 and payload["updates"] == 2
+    assert [u["steps"] for u in updates] == [config.rollout, config.rollout]
+    assert global_step.value == 2 * config.batch_size
+    assert all(float(st["step"]) == 2 for st in optimizer.state)
+    first, second = (u["deltas"] for u in updates)
+    assert any(np.abs(x).max() > 0 for x in second)
+    assert any(not np.allclose(a, b) for a, b in zip(first, second))   # two groups, two gradients
 
 
 def test_a_worker_given_non_finite_shared_weights_names_them_and_applies_nothing():
@@ -655,11 +709,12 @@ def test_train_argument_parsing(tmp_path):
     cfg = parse("--task", "random_goal_random_spawn_random_map", "--train-maps", "1,5,9-12",
                 "--steps", "2e6", "--workers", "2", "--lr", "1e-4", "--net", "depth2=false",
                 "--image-size", "64", "--optimizer", "rmsprop", "--envs-per-worker", "4",
-                "--gae-lambda", "1", "--entropy-coef", "0.02", "--set", "depth1_coef=33")
+                "--gae-lambda", "1", "--entropy-coef", "0.02", "--set", "depth1_coef=33",
+                "--update-groups", "2")
     assert cfg.task.train_map_ids == (1, 5, 9, 10, 11, 12) and cfg.total_steps == 2_000_000
     assert cfg.workers == 2 and cfg.lr == 1e-4 and cfg.optimizer == "rmsprop"
     assert cfg.envs_per_worker == 4 and cfg.gae_lambda == 1.0 and cfg.entropy_coef == 0.02
-    assert cfg.depth1_coef == 33.0
+    assert cfg.depth1_coef == 33.0 and cfg.update_groups == 2 and cfg.batch_size == 40 * 4 // 2
     assert cfg.net.depth2 is False and cfg.net.image_size == 64
     assert parse("--task", STAGE, "--map", "130").task.map_id == 130
     assert parse("--task", STAGE, "--episode-steps", "50").task.episode_steps == 50

@@ -74,6 +74,15 @@ class A3CConfig:
     # 169: with 10 (and 8 environments) map 169 was never learned, with 40 (and 2) it was
     # (benchmarks/results/learning/map169_stage1_rollout40.md).
     rollout: int = 40
+    # Updates per rollout: the K environments' rollout is learned in this many updates of
+    # K / update_groups environments each, one after another, each at the shared weights as they
+    # are then (a later group's actions lag its gradient by the updates before it).  It lets a
+    # worker act at batch K while learning at the batch of K / update_groups environments: K=8 in
+    # 4 groups updates as often per agent step as K=2 (80 samples of 40-step rollouts) with
+    # a batch-8 acting forward, which costs a third of batch 2's per sample
+    # (benchmarks/update_cost.py; speed in benchmarks/results/train_speed.md).  1: every update
+    # is on-policy (A3C's own shape).
+    update_groups: int = 1
     gamma: float = 0.99             # Mnih et al.
     # Plain n-step returns (lambda = 1, Mnih et al.'s A3C) over the 40-step rollout: the
     # rollout-40 runs above used them.  GAE(0.95) (Schulman et al. 2016; one flag) weighs a
@@ -164,8 +173,12 @@ class A3CConfig:
             raise ValueError(f"task must be a mjnav.suite.TaskSpec, a stage name or a TaskSpec "
                              f"dict, got {type(self.task).__name__}")
         for name, low in (("total_steps", 1), ("workers", 1), ("envs_per_worker", 1), ("seed", 0),
-                          ("rollout", 1), ("eval_episodes", 0), ("max_worker_restarts", 0)):
+                          ("rollout", 1), ("update_groups", 1), ("eval_episodes", 0),
+                          ("max_worker_restarts", 0)):
             setattr(self, name, check_int(name, getattr(self, name), low))
+        if self.envs_per_worker % self.update_groups:
+            raise ValueError(f"update_groups must divide envs_per_worker ({self.envs_per_worker}), "
+                             f"got {self.update_groups}")
         for name in ("lr", "eps", "max_grad_norm", "log_interval_s", "checkpoint_interval_s",
                      "stall_timeout_s", "reward_scale"):
             setattr(self, name, check_number(name, getattr(self, name), 0.0, low_open=True))
@@ -203,8 +216,8 @@ class A3CConfig:
 
     @property
     def batch_size(self) -> int:
-        """Agent steps in one update of one worker: ``rollout x envs_per_worker``."""
-        return self.rollout * self.envs_per_worker
+        """Agent steps in one update of one worker: ``rollout x envs_per_worker / update_groups``."""
+        return self.rollout * self.envs_per_worker // self.update_groups
 
     def to_dict(self) -> dict:
         """The config as config.json stores it: ``task`` and ``net`` nested, tuples as lists."""

@@ -63,6 +63,26 @@ class Rollout:
         """Agent steps in the rollout: T x K."""
         return self.actions.size
 
+    def split(self, groups: int) -> list["Rollout"]:
+        """The rollout as ``groups`` rollouts of K / ``groups`` environments each, in order.
+
+        Each environment's columns (and its row of ``state0``) go whole to one group, so a
+        group is the rollout those environments alone would have given.  ``groups`` must
+        divide K.
+        """
+        K = self.actions.shape[1]
+        if groups < 1 or K % groups:
+            raise ValueError(f"cannot split a rollout of {K} environments into {groups} groups; "
+                             f"groups must divide {K}")
+        n = K // groups
+        parts = []
+        for g in range(groups):
+            cols = slice(g * n, (g + 1) * n)
+            fields = {f: np.ascontiguousarray(getattr(self, f)[:, cols])
+                      for f in self.__dataclass_fields__ if f != "state0"}
+            parts.append(Rollout(**fields, state0=tuple(s[cols].contiguous() for s in self.state0)))
+        return parts
+
 
 class BatchedActor:
     """A worker's K environments between rollouts, acted on by one model.

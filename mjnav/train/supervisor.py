@@ -192,8 +192,9 @@ def _train(config: A3CConfig, out: Path, resume: bool, show_progress: bool | Non
     log = RunLog(out, config.total_steps, start_step, float(stats0.get("wall_time", 0.0)), show_progress)
     if warning:
         log.write(warning)
+    groups = f" ({config.update_groups} per rollout)" if config.update_groups > 1 else ""
     log.write(f"a3c: {n_workers} workers x {config.envs_per_worker} environments, "
-              f"{config.batch_size} agent steps per update; run directory {out}")
+              f"{config.batch_size} agent steps per update{groups}; run directory {out}")
     if ckpt is not None:
         log.write(f"a3c: resuming from step {start_step} of {config.total_steps}")
     procs: dict[int, object] = {}

@@ -132,46 +132,54 @@ def worker_main(rank: int, incarnation: int, config_dict: dict, shared_model: Na
         local = NavA3C(config.net)
         actor = BatchedActor(envs, local, rng)
         shared_params = list(shared_model.parameters())
-        updates = 0
-        while not stop_event.is_set() and global_step.value < config.total_steps:
-            if updates == fault_update and fault_kind == "raise":
-                raise RuntimeError(f"injected fault ({FAULT_ENV}) in worker {rank} at update {updates}")
+        updates, finished = 0, False
+        while not finished and not stop_event.is_set() and global_step.value < config.total_steps:
             sync_from(local, shared_model)
-            ro = actor.collect(config.rollout)
-            step = global_step.value  # Before this update; both schedules read it.
-            local.zero_grad(set_to_none=True)
-            losses, _, _ = learn(local, ro, config, step)
-            if updates == fault_update and fault_kind == "nan":
-                losses["total"] = losses["total"] * float("nan")
-            losses["total"].backward()
-            norm = apply_gradients(local, shared_model, config.max_grad_norm)
-            loss_values = {k: v.item() for k, v in losses.items()}
-            if not (math.isfinite(loss_values["total"]) and math.isfinite(norm)):
-                # Weights that are not finite make the loss so; they are looked for only then
-                # (checking every update cost 4% of a worker's time, profiled with py-spy).
-                bad = non_finite_parameters(local)
-                cause = f"the shared weights are not finite ({', '.join(bad[:3])}), " if bad else ""
-                messages.put(("nonfinite", rank, f"update {updates}: {cause}loss {loss_values['total']}, "
-                                                 f"gradient norm {norm}; the update was not applied"))
-                break
-            optimizer.set_lr(config.lr_at(step))
-            before = [p.detach().clone() for p in shared_params] if report_deltas else None
-            optimizer.step()
-            with global_step.get_lock():
-                global_step.value += ro.steps
-            updates += 1
-            for episode in actor.pop_episodes():
-                messages.put(("episode", rank, episode))
-            stats = {"losses": loss_values, "grad_norm": norm, "steps": ro.steps,
-                     "clipped": norm > config.max_grad_norm, "loop_positive": float(ro.loop[:-1].mean())}
-            if updates % RNG_REPORT_UPDATES == 0:
-                stats["rng"] = capture_rng(rng, envs)
-                stats["peak_rss_mb"] = peak_rss_mb()
-            if report_deltas:
-                stats["deltas"] = [(p.detach() - b).numpy() for p, b in zip(shared_params, before)]
-            messages.put(("update", rank, stats))
-            if max_updates is not None and updates >= max_updates:
-                break
+            rollout = actor.collect(config.rollout)
+            # One update per group of environments (config.update_groups), each from the shared
+            # weights as they are then: the first group's gradient is on-policy, a later one's
+            # lags its actions by the updates before it.
+            for g, ro in enumerate(rollout.split(config.update_groups)):
+                if g:
+                    sync_from(local, shared_model)
+                if updates == fault_update and fault_kind == "raise":
+                    raise RuntimeError(f"injected fault ({FAULT_ENV}) in worker {rank} at update {updates}")
+                step = global_step.value  # Before this update; both schedules read it.
+                local.zero_grad(set_to_none=True)
+                losses, _, _ = learn(local, ro, config, step)
+                if updates == fault_update and fault_kind == "nan":
+                    losses["total"] = losses["total"] * float("nan")
+                losses["total"].backward()
+                norm = apply_gradients(local, shared_model, config.max_grad_norm)
+                loss_values = {k: v.item() for k, v in losses.items()}
+                if not (math.isfinite(loss_values["total"]) and math.isfinite(norm)):
+                    # Weights that are not finite make the loss so; they are looked for only then
+                    # (checking every update cost 4% of a worker's time, profiled with py-spy).
+                    bad = non_finite_parameters(local)
+                    cause = f"the shared weights are not finite ({', '.join(bad[:3])}), " if bad else ""
+                    messages.put(("nonfinite", rank, f"update {updates}: {cause}loss {loss_values['total']}, "
+                                                     f"gradient norm {norm}; the update was not applied"))
+                    finished = True
+                    break
+                optimizer.set_lr(config.lr_at(step))
+                before = [p.detach().clone() for p in shared_params] if report_deltas else None
+                optimizer.step()
+                with global_step.get_lock():
+                    global_step.value += ro.steps
+                updates += 1
+                for episode in actor.pop_episodes():
+                    messages.put(("episode", rank, episode))
+                stats = {"losses": loss_values, "grad_norm": norm, "steps": ro.steps,
+                         "clipped": norm > config.max_grad_norm, "loop_positive": float(ro.loop[:-1].mean())}
+                if updates % RNG_REPORT_UPDATES == 0:
+                    stats["rng"] = capture_rng(rng, envs)
+                    stats["peak_rss_mb"] = peak_rss_mb()
+                if report_deltas:
+                    stats["deltas"] = [(p.detach() - b).numpy() for p, b in zip(shared_params, before)]
+                messages.put(("update", rank, stats))
+                if max_updates is not None and updates >= max_updates:
+                    finished = True
+                    break
         messages.put(("done", rank, {"updates": updates, "rng": capture_rng(rng, envs),
                                      "peak_rss_mb": peak_rss_mb()}))
     except BaseException:
