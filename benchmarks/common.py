@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import resource
 import subprocess
@@ -38,3 +39,21 @@ def random_steps(env, rng, steps: int | None = None, seconds: float | None = Non
 def mark(ok: bool) -> str:
     """``ok`` or ``MISS`` beside a figure and its target."""
     return "ok" if ok else "MISS"
+
+
+def k_and_groups(text: str) -> tuple[int, int]:
+    """"K" -> (K, 1); "K/G" -> (K, G)."""
+    k, _, g = text.partition("/")
+    return int(k), int(g or 1)
+
+
+def envs_and_groups(text: str) -> str:
+    """argparse type of ``--envs K[/G]``: K environments per worker learned in G updates per
+    rollout (``A3CConfig.update_groups``; default 1), positive integers with G dividing K."""
+    try:
+        k, g = k_and_groups(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not K or K/G (positive integers)") from None
+    if k < 1 or g < 1 or k % g:
+        raise argparse.ArgumentTypeError(f"{text!r}: K and G must be positive and G must divide K")
+    return text

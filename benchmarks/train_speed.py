@@ -25,7 +25,7 @@ import os
 import tempfile
 import time
 
-from common import mark, peak_rss_mb, random_steps, run_part
+from common import envs_and_groups, k_and_groups, mark, peak_rss_mb, random_steps, run_part
 
 TARGETS = {"ratio_to_env": 0.70, "worker_mb": 800.0}
 IMAGE_SIZE = 84
@@ -89,30 +89,13 @@ def part_train(workers: int, envs: int, groups: int, rollout: int, seconds: floa
             "main_peak_mb": peak_rss_mb()}
 
 
-def _k_and_groups(text: str) -> tuple[int, int]:
-    """"K" -> (K, 1); "K/G" -> (K, G)."""
-    k, _, g = text.partition("/")
-    return int(k), int(g or 1)
-
-
-def _envs(text: str) -> str:
-    """argparse type of ``--envs``: K or K/G, positive integers with G dividing K."""
-    try:
-        k, g = _k_and_groups(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not K or K/G (positive integers)") from None
-    if k < 1 or g < 1 or k % g:
-        raise argparse.ArgumentTypeError(f"{text!r}: K and G must be positive and G must divide K")
-    return text
-
-
 def main() -> None:
     """Runs every part in a fresh process and prints one table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="training seconds per row")
     parser.add_argument("--env-seconds", type=float, default=20.0, help="env-only timed seconds")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--envs", type=_envs, nargs="+", default=["1", "4", "8", "16"],
+    parser.add_argument("--envs", type=envs_and_groups, nargs="+", default=["1", "4", "8", "16"],
                         help="environments per worker, one row each; K/G learns each rollout in "
                              "G updates")
     parser.add_argument("--rollout", type=int, default=None,
@@ -139,7 +122,7 @@ def main() -> None:
           f"{os.cpu_count()} CPUs; rollout {rollout}; load average before: "
           f"{load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     env_before = run_part(__file__, "env", n, args.env_seconds, args.image_size)
-    rows = [(k, run_part(__file__, "train", n, *_k_and_groups(k), rollout, args.seconds, args.image_size))
+    rows = [(k, run_part(__file__, "train", n, *k_and_groups(k), rollout, args.seconds, args.image_size))
             for k in args.envs]
     env_after = run_part(__file__, "env", n, args.env_seconds, args.image_size)
     env_sps = (env_before["steps_per_s"] + env_after["steps_per_s"]) / 2

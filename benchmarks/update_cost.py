@@ -1,13 +1,15 @@
 """Where a worker's time goes per agent step: one environment step against the network's share.
 
-    python benchmarks/update_cost.py [--envs 2 8] [--rollout T] [--updates 20] [--bf16]
+    python benchmarks/update_cost.py [--envs 2 8 16/8] [--rollout T] [--updates 20] [--bf16]
 
 In one process with one thread (a worker's setting), times the parts of an A3C update on a
 rollout of T steps (default: A3CConfig's) in K environments, each per agent step (divided by
 T x K):
 
 * ``act``: the T batched acting forwards (:func:`mjnav.agents.nav_a3c.policy_step`, batch K);
-* ``learn``: :func:`mjnav.train.learner.learn`, the forward over (T + 1, K) and the losses;
+* ``learn``: :func:`mjnav.train.learner.learn`, the forward over (T + 1, K) and the losses
+  (``K/G``: over each of the G groups of K / G environments in turn, as
+  ``A3CConfig.update_groups`` learns);
 * ``backward`` and ``adam`` (:class:`mjnav.train.optim.SharedAdam`'s step);
 
 beside ``env``: one environment step (render, physics, task) of the same task (the default,
@@ -24,7 +26,7 @@ import time
 
 import numpy as np
 import torch
-from common import random_steps
+from common import envs_and_groups, k_and_groups, random_steps
 
 from mjnav.agents.nav_a3c import NavA3C, policy_step
 from mjnav.train.config import A3CConfig
@@ -41,9 +43,9 @@ def _env_ms(seconds: float) -> float:
     return 1e3 * elapsed / n
 
 
-def _parts_ms(K: int, T: int, updates: int, bf16: bool) -> dict[str, float]:
-    """Milliseconds per agent step of each part of an update, K environments, T steps."""
-    config = A3CConfig(envs_per_worker=K, rollout=T)
+def _parts_ms(K: int, G: int, T: int, updates: int, bf16: bool) -> dict[str, float]:
+    """Milliseconds per agent step of each part of an update, K environments in G groups, T steps."""
+    config = A3CConfig(envs_per_worker=K, update_groups=G, rollout=T)
     envs = [config.task.load(seed) for seed in range(K)]
     model = NavA3C(config.net)
     actor = BatchedActor(envs, model, np.random.default_rng(0))
@@ -59,16 +61,21 @@ def _parts_ms(K: int, T: int, updates: int, bf16: bool) -> dict[str, float]:
             for t in range(T):
                 _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
         t1 = time.perf_counter()
-        model.zero_grad(set_to_none=True)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            losses, _, _ = learn(model, ro, config)
-        t2 = time.perf_counter()
-        losses["total"].backward()
-        t3 = time.perf_counter()
-        optimizer.step()
-        t4 = time.perf_counter()
+        spent = {"act": t1 - t0, "learn": 0.0, "backward": 0.0, "adam": 0.0}
+        for part in ro.split(G):
+            t1 = time.perf_counter()
+            model.zero_grad(set_to_none=True)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                losses, _, _ = learn(model, part, config)
+            t2 = time.perf_counter()
+            losses["total"].backward()
+            t3 = time.perf_counter()
+            optimizer.step()
+            t4 = time.perf_counter()
+            for name, dt in (("learn", t2 - t1), ("backward", t3 - t2), ("adam", t4 - t3)):
+                spent[name] += dt
         if i >= 2:
-            for name, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+            for name, dt in spent.items():
                 times[name] += dt
     return {name: 1e3 * total / (updates * T * K) for name, total in times.items()}
 
@@ -76,7 +83,8 @@ def _parts_ms(K: int, T: int, updates: int, bf16: bool) -> dict[str, float]:
 def main() -> None:
     """Prints the table of per-step costs and the bound they set on the ratio to env-only."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--envs", type=int, nargs="+", default=[2, 8])
+    parser.add_argument("--envs", type=envs_and_groups, nargs="+", default=["2", "8"],
+                        help="environments per worker, one row each; K/G learns each rollout in G updates")
     parser.add_argument("--rollout", type=int, default=A3CConfig().rollout,
                         help="steps per environment per update (default: A3CConfig's)")
     parser.add_argument("--updates", type=int, default=20)
@@ -88,12 +96,12 @@ def main() -> None:
     print(f"one environment step: {env:.3f} ms (torch {torch.__version__}, "
           f"CPU capability {torch.backends.cpu.get_cpu_capability()})\n")
     print(f"rollout T = {args.rollout}")
-    print("K   precision  act ms  learn ms  backward ms  adam ms  network ms  bound env/(env+network)")
-    for K in args.envs:
+    print("K/G   precision  act ms  learn ms  backward ms  adam ms  network ms  bound env/(env+network)")
+    for text in args.envs:
         for bf16 in ([False, True] if args.bf16 else [False]):
-            p = _parts_ms(K, args.rollout, args.updates, bf16)
+            p = _parts_ms(*k_and_groups(text), args.rollout, args.updates, bf16)
             net = sum(p.values())
-            print(f"{K:<3} {'bf16' if bf16 else 'fp32':<10} {p['act']:6.3f}  {p['learn']:8.3f}  "
+            print(f"{text:<5} {'bf16' if bf16 else 'fp32':<10} {p['act']:6.3f}  {p['learn']:8.3f}  "
                   f"{p['backward']:11.3f}  {p['adam']:7.3f}  {net:10.3f}  {env / (env + net):.2f}")
 
 
