@@ -151,10 +151,11 @@ def main() -> None:
 
     head = ("| agent | steps | reward | goals | goals / oracle | latency 1:>1 [95% CI] | DI | SPL |\n"
             "|---|---|---|---|---|---|---|---|")
+    groups = f" learned in {config.update_groups} updates per rollout" if config.update_groups > 1 else ""
     lines = [f"# {args.name}: stage {stage} ({task.stage}), map {task.map_ids[0]} of {task.map_set}",
              "",
              f"Trained with `mjnav train` ({config.workers} Hogwild workers x "
-             f"{config.envs_per_worker} environments, {task.image_size}x{task.image_size} RGB, "
+             f"{config.envs_per_worker} environments{groups}, {task.image_size}x{task.image_size} RGB, "
              f"apples {task.apple_prob:.0%} while training); evaluated with apples off, "
              f"{args.episodes} episodes of {task.episode_steps} steps, sampled actions, the same "
              "episode seeds for every agent.",

@@ -24,7 +24,7 @@ from mjnav.suite.nav_maze import StepEvents
 from mjnav.suite import TaskSpec
 from mjnav.train import A3CConfig, CheckpointError, NonFiniteWeights, load_checkpoint, save_checkpoint, train
 from mjnav.train.checkpoint import _clone_state, restore_training_state
-from mjnav.train.learner import apply_gradients, gae_returns, learn
+from mjnav.train.learner import NonFiniteUpdate, apply_gradients, gae_returns, learn, update
 from mjnav.train.optim import SharedAdam, SharedRMSprop
 from mjnav.train.progress import PROGRESS_FIELDS
 from mjnav.train.rollout import BatchedActor
@@ -291,6 +291,33 @@ def test_apply_gradients_hands_over_fresh_grads_every_update():
             if lp.grad is not None:
                 torch.testing.assert_close(sp.grad, lp.grad)   # this update's, not the first one's
 
+
+
+def test_update_applies_one_step_and_refuses_a_non_finite_one():
+    """One update adds the rollout's T x K steps to the counter and moves the shared weights by
+    the optimizer's step from the local model's gradient; a NaN loss raises and changes nothing."""
+    import multiprocessing as mp
+
+    config = tiny_config(envs_per_worker=2, lr_schedule="constant")
+    local, shared = NavA3C(config.net), NavA3C(config.net)
+    shared.load_state_dict(local.state_dict())
+    ro = BatchedActor([ScriptedEnv(length=4), ScriptedEnv(length=5)], local,
+                      np.random.default_rng(0)).collect(6)
+    optimizer = SharedAdam(shared.parameters(), lr=config.lr)
+    step = mp.Value("l", 100)
+    before = [p.detach().clone() for p in shared.parameters()]
+    stats = update(local, shared, optimizer, ro, config, step)
+    assert step.value == 100 + 6 * 2 and stats["steps"] == 12
+    assert stats["grad_norm"] > 0 and stats["clipped"] == (stats["grad_norm"] > config.max_grad_norm)
+    # Adam's first step moves every weight with a gradient by about lr (its bias-corrected m/v).
+    moved = [float((p.detach() - b).abs().max()) for p, b in zip(shared.parameters(), before)]
+    assert max(moved) == pytest.approx(config.lr, rel=0.01)
+    after = [p.detach().clone() for p in shared.parameters()]
+    with pytest.raises(NonFiniteUpdate, match="loss nan, gradient norm nan; the update was not applied"):
+        update(local, shared, optimizer, ro, config, step, poison=True)
+    assert step.value == 112
+    for p, a in zip(shared.parameters(), after):
+        torch.testing.assert_close(p.detach(), a, rtol=0, atol=0)
 
 @pytest.mark.parametrize("name", ["adam", "rmsprop"])
 def test_shared_optimizers_match_torch_and_live_in_shared_memory(name):
@@ -770,12 +797,15 @@ def test_is_checkpoint_path(tmp_path):
 
 @pytest.mark.slow
 def test_short_training_beats_random(tmp_path):
-    """2 workers, 30k steps in the corridor: the sampled policy clearly beats random actions."""
+    """2 workers, 60k steps in the corridor: the sampled policy clearly beats random actions."""
     from mjnav.agents.base import RandomAgent
 
     episodes = 10
-    # 10-step rollouts: 1500 updates in 30k steps (the default 40 gives 375, too few here).
-    config = tiny_config(workers=2, total_steps=30_000, eval_episodes=episodes, log_interval_s=5.0,
+    # 10-step rollouts: 3000 updates in 60k steps (the default 40 gives a quarter as many, too
+    # few here).  At 30k steps the outcome varied with the workers' interleaving (evaluated
+    # rewards 6.4 and 49.6, and once 0.1 goals per episode, in three runs); at 60k three runs
+    # gave 110.9-115.9 against random's -7.7.
+    config = tiny_config(workers=2, total_steps=60_000, eval_episodes=episodes, log_interval_s=5.0,
                          rollout=10, gae_lambda=0.95,
                          task=TaskSpec(STAGE, image_size=32, maze=CORRIDOR, episode_steps=200))
     summary = train(config, tmp_path / "run", show_progress=False)

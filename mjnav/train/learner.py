@@ -5,18 +5,21 @@ environments)::
 
     sync_from(local, shared)                     # copy the shared weights
     ro = actor.collect(T)                        # (T, K) steps under no_grad
-    losses = learn(local, ro, config, step)      # one forward over (T + 1, K), from ro.state0
-    losses["total"].backward()
-    apply_gradients(local, shared, clip)         # the local grads become the shared params' grads
-    optimizer.step()                             # the shared optimizer, no lock (Hogwild)
+    update(local, shared, optimizer, ro, ...)    # :func:`update`, which is
+        losses = learn(local, ro, config, step)  #   one forward over (T + 1, K), from ro.state0
+        losses["total"].backward()
+        apply_gradients(local, shared, clip)     #   the local grads become the shared params' grads
+        optimizer.step()                         #   the shared optimizer, no lock (Hogwild)
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
-from mjnav.agents.nav_a3c import NavA3C, NavA3COutput, a3c_losses, depth_targets
+from mjnav.agents.nav_a3c import NavA3C, NavA3COutput, a3c_losses, depth_targets, non_finite_parameters
 from mjnav.suite.nav_maze import WALL_PENALTY
 from mjnav.train.config import A3CConfig
 
@@ -100,3 +103,42 @@ def apply_gradients(local: NavA3C, shared: NavA3C, max_norm: float) -> float:
     for lp, sp in zip(local.parameters(), shared.parameters()):
         sp.grad = lp.grad
     return norm
+
+
+class NonFiniteUpdate(RuntimeError):
+    """An update whose loss or gradient norm is not finite; it was not applied."""
+
+
+def update(local: NavA3C, shared: NavA3C, optimizer, ro, config: A3CConfig, global_step,
+           poison: bool = False) -> dict:
+    """One A3C update of ``shared`` from rollout ``ro``, computed on ``local``; returns its stats.
+
+    ``local`` holds the weights the gradient is taken at (the caller syncs it).  The gradient is
+    clipped, handed to ``shared`` and stepped by ``optimizer`` at ``config.lr_at(step)``;
+    ``global_step`` (a shared counter) then grows by the rollout's steps.  Stats: the loss terms,
+    ``grad_norm`` (before clipping), ``steps``, ``clipped`` and ``loop_positive`` (the share of
+    positive loop-closure labels).  ``poison`` makes the loss NaN (fault-injection tests).
+    Raises :class:`NonFiniteUpdate`, naming non-finite weights if any, when the loss or the
+    gradient norm is not finite; nothing is applied then.
+    """
+    step = global_step.value  # Before this update; both schedules read it.
+    local.zero_grad(set_to_none=True)
+    losses, _, _ = learn(local, ro, config, step)
+    if poison:
+        losses["total"] = losses["total"] * float("nan")
+    losses["total"].backward()
+    norm = apply_gradients(local, shared, config.max_grad_norm)
+    loss_values = {k: v.item() for k, v in losses.items()}
+    if not (math.isfinite(loss_values["total"]) and math.isfinite(norm)):
+        # Weights that are not finite make the loss so; they are looked for only then (checking
+        # every update cost 4% of a worker's time, profiled with py-spy).
+        bad = non_finite_parameters(local)
+        cause = f"the shared weights are not finite ({', '.join(bad[:3])}), " if bad else ""
+        raise NonFiniteUpdate(f"{cause}loss {loss_values['total']}, gradient norm {norm}; "
+                              "the update was not applied")
+    optimizer.set_lr(config.lr_at(step))
+    optimizer.step()
+    with global_step.get_lock():
+        global_step.value += ro.steps
+    return {"losses": loss_values, "grad_norm": norm, "steps": ro.steps,
+            "clipped": norm > config.max_grad_norm, "loop_positive": float(ro.loop[:-1].mean())}

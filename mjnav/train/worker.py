@@ -14,7 +14,6 @@ worker flushing a message into that queue would otherwise wait forever.
 
 from __future__ import annotations
 
-import math
 import os
 import resource
 import signal
@@ -24,11 +23,11 @@ import traceback
 import numpy as np
 import torch
 
-from mjnav.agents.nav_a3c import NavA3C, non_finite_parameters
+from mjnav.agents.nav_a3c import NavA3C
 from mjnav.processes import exit_with_parent
 from mjnav.world.render import SharedContext
 from mjnav.train.config import A3CConfig
-from mjnav.train.learner import apply_gradients, learn, sync_from
+from mjnav.train.learner import NonFiniteUpdate, sync_from, update
 from mjnav.train.rollout import BatchedActor
 
 RNG_REPORT_UPDATES = 10       # A worker sends its RNG streams every this many updates.
@@ -144,33 +143,17 @@ def worker_main(rank: int, incarnation: int, config_dict: dict, shared_model: Na
                     sync_from(local, shared_model)
                 if updates == fault_update and fault_kind == "raise":
                     raise RuntimeError(f"injected fault ({FAULT_ENV}) in worker {rank} at update {updates}")
-                step = global_step.value  # Before this update; both schedules read it.
-                local.zero_grad(set_to_none=True)
-                losses, _, _ = learn(local, ro, config, step)
-                if updates == fault_update and fault_kind == "nan":
-                    losses["total"] = losses["total"] * float("nan")
-                losses["total"].backward()
-                norm = apply_gradients(local, shared_model, config.max_grad_norm)
-                loss_values = {k: v.item() for k, v in losses.items()}
-                if not (math.isfinite(loss_values["total"]) and math.isfinite(norm)):
-                    # Weights that are not finite make the loss so; they are looked for only then
-                    # (checking every update cost 4% of a worker's time, profiled with py-spy).
-                    bad = non_finite_parameters(local)
-                    cause = f"the shared weights are not finite ({', '.join(bad[:3])}), " if bad else ""
-                    messages.put(("nonfinite", rank, f"update {updates}: {cause}loss {loss_values['total']}, "
-                                                     f"gradient norm {norm}; the update was not applied"))
+                before = [p.detach().clone() for p in shared_params] if report_deltas else None
+                try:
+                    stats = update(local, shared_model, optimizer, ro, config, global_step,
+                                   poison=updates == fault_update and fault_kind == "nan")
+                except NonFiniteUpdate as exc:
+                    messages.put(("nonfinite", rank, f"update {updates}: {exc}"))
                     finished = True
                     break
-                optimizer.set_lr(config.lr_at(step))
-                before = [p.detach().clone() for p in shared_params] if report_deltas else None
-                optimizer.step()
-                with global_step.get_lock():
-                    global_step.value += ro.steps
                 updates += 1
                 for episode in actor.pop_episodes():
                     messages.put(("episode", rank, episode))
-                stats = {"losses": loss_values, "grad_norm": norm, "steps": ro.steps,
-                         "clipped": norm > config.max_grad_norm, "loop_positive": float(ro.loop[:-1].mean())}
                 if updates % RNG_REPORT_UPDATES == 0:
                     stats["rng"] = capture_rng(rng, envs)
                     stats["peak_rss_mb"] = peak_rss_mb()
