@@ -16,6 +16,10 @@ beside ``env``: one environment step (render, physics, task) of the same task (t
 map 127 at 84x84) alone.  The network's parts run on a rollout of recorded frames, so no environment competes for the cache.
 ``bound`` = env / (env + act + learn + backward + adam) is the ratio to env-only that a worker
 could reach if nothing else cost time; benchmarks/train_speed.py measures the real one.
+``MFLOP`` is the network's arithmetic per agent step (acting forward, learner forward and
+backward; ``torch.utils.flop_counter`` for convolutions and linear layers, the fused ``nn.LSTM``
+counted by hand), ``GFLOP/s`` the rate the network ran at, and ``for 0.70`` the rate it would
+need for a worker to reach 0.70 of env-only with nothing else costing time.
 ``--bf16`` adds the learner's forward under ``torch.autocast("cpu", torch.bfloat16)``.
 """
 
@@ -26,6 +30,7 @@ import time
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 from common import envs_and_groups, k_and_groups, random_steps
 
 from mjnav.agents.nav_a3c import NavA3C, policy_step
@@ -43,8 +48,34 @@ def _env_ms(seconds: float) -> float:
     return 1e3 * elapsed / n
 
 
-def _parts_ms(K: int, G: int, T: int, updates: int, bf16: bool) -> dict[str, float]:
-    """Milliseconds per agent step of each part of an update, K environments in G groups, T steps."""
+def _lstm_forward_flops(model: NavA3C, samples: int) -> int:
+    """Forward FLOPs of the two ``nn.LSTM`` layers over ``samples`` steps: 2 x 4h x (in + h) each.
+
+    FlopCounterMode does not see the fused CPU LSTM kernel (``mkldnn_rnn_layer``).
+    """
+    return sum(2 * samples * 4 * m.hidden_size * (m.input_size + m.hidden_size)
+               for m in (model.lstm1, model.lstm2))
+
+
+def _flops_per_step(model: NavA3C, ro, config: A3CConfig) -> float:
+    """The network's FLOPs per agent step of rollout ``ro``: T acting forwards, then each group's
+    learner forward and backward (the LSTMs' backward counted as twice their forward)."""
+    T, K = ro.actions.shape
+    with FlopCounterMode(display=False) as counter:
+        with torch.no_grad():
+            state = ro.state0
+            for t in range(T):
+                _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
+        for part in ro.split(config.update_groups):
+            losses, _, _ = learn(model, part, config)
+            losses["total"].backward()
+    model.zero_grad(set_to_none=True)
+    return (counter.get_total_flops() + 3 * _lstm_forward_flops(model, (T + 1) * K)) / (T * K)
+
+
+def _parts_ms(K: int, G: int, T: int, updates: int, bf16: bool) -> tuple[dict[str, float], float]:
+    """Milliseconds per agent step of each part of an update, K environments in G groups, T
+    steps, and the network's FLOPs per agent step."""
     config = A3CConfig(envs_per_worker=K, update_groups=G, rollout=T)
     envs = [config.task.load(seed) for seed in range(K)]
     model = NavA3C(config.net)
@@ -77,7 +108,8 @@ def _parts_ms(K: int, G: int, T: int, updates: int, bf16: bool) -> dict[str, flo
         if i >= 2:
             for name, dt in spent.items():
                 times[name] += dt
-    return {name: 1e3 * total / (updates * T * K) for name, total in times.items()}
+    return ({name: 1e3 * total / (updates * T * K) for name, total in times.items()},
+            _flops_per_step(model, ro, config))
 
 
 def main() -> None:
@@ -96,13 +128,16 @@ def main() -> None:
     print(f"one environment step: {env:.3f} ms (torch {torch.__version__}, "
           f"CPU capability {torch.backends.cpu.get_cpu_capability()})\n")
     print(f"rollout T = {args.rollout}")
-    print("K/G   precision  act ms  learn ms  backward ms  adam ms  network ms  bound env/(env+network)")
+    print("K/G   precision  act ms  learn ms  backward ms  adam ms  network ms  bound env/(env+network)"
+          "  MFLOP  GFLOP/s  for 0.70")
+    budget_ms = env * (1 / 0.70 - 1)  # Network time per agent step that leaves a ratio of 0.70.
     for text in args.envs:
         for bf16 in ([False, True] if args.bf16 else [False]):
-            p = _parts_ms(*k_and_groups(text), args.rollout, args.updates, bf16)
+            p, flops = _parts_ms(*k_and_groups(text), args.rollout, args.updates, bf16)
             net = sum(p.values())
             print(f"{text:<5} {'bf16' if bf16 else 'fp32':<10} {p['act']:6.3f}  {p['learn']:8.3f}  "
-                  f"{p['backward']:11.3f}  {p['adam']:7.3f}  {net:10.3f}  {env / (env + net):.2f}")
+                  f"{p['backward']:11.3f}  {p['adam']:7.3f}  {net:10.3f}  {env / (env + net):23.2f}"
+                  f"  {flops / 1e6:5.1f}  {flops / 1e6 / net:7.1f}  {flops / 1e6 / budget_ms:8.1f}")
 
 
 if __name__ == "__main__":
