@@ -48,6 +48,14 @@ def _env_ms(seconds: float) -> float:
     return 1e3 * elapsed / n
 
 
+def _act(model: NavA3C, ro) -> None:
+    """The T batched acting forwards of rollout ``ro``, from its first state, as a worker acts."""
+    with torch.no_grad():
+        state = ro.state0
+        for t in range(ro.actions.shape[0]):
+            _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
+
+
 def _lstm_forward_flops(model: NavA3C, samples: int) -> int:
     """Forward FLOPs of the two ``nn.LSTM`` layers over ``samples`` steps: 2 x 4h x (in + h) each.
 
@@ -62,10 +70,7 @@ def _flops_per_step(model: NavA3C, ro, config: A3CConfig) -> float:
     learner forward and backward (the LSTMs' backward counted as twice their forward)."""
     T, K = ro.actions.shape
     with FlopCounterMode(display=False) as counter:
-        with torch.no_grad():
-            state = ro.state0
-            for t in range(T):
-                _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
+        _act(model, ro)
         for part in ro.split(config.update_groups):
             losses, _, _ = learn(model, part, config)
             losses["total"].backward()
@@ -87,10 +92,7 @@ def _parts_ms(K: int, G: int, T: int, updates: int, bf16: bool) -> tuple[dict[st
     times = {"act": 0.0, "learn": 0.0, "backward": 0.0, "adam": 0.0}
     for i in range(updates + 2):  # The first two warm up.
         t0 = time.perf_counter()
-        with torch.no_grad():
-            state = ro.state0
-            for t in range(T):
-                _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
+        _act(model, ro)
         t1 = time.perf_counter()
         spent = {"act": t1 - t0, "learn": 0.0, "backward": 0.0, "adam": 0.0}
         for part in ro.split(G):

@@ -292,7 +292,6 @@ def test_apply_gradients_hands_over_fresh_grads_every_update():
                 torch.testing.assert_close(sp.grad, lp.grad)   # this update's, not the first one's
 
 
-
 def test_update_applies_one_step_and_refuses_a_non_finite_one():
     """One update adds the rollout's T x K steps to the counter and moves the shared weights by
     the optimizer's step from the local model's gradient; a NaN loss raises and changes nothing."""
@@ -318,6 +317,7 @@ def test_update_applies_one_step_and_refuses_a_non_finite_one():
     assert step.value == 112
     for p, a in zip(shared.parameters(), after):
         torch.testing.assert_close(p.detach(), a, rtol=0, atol=0)
+
 
 @pytest.mark.parametrize("name", ["adam", "rmsprop"])
 def test_shared_optimizers_match_torch_and_live_in_shared_memory(name):
