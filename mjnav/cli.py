@@ -310,7 +310,7 @@ _TRAIN_TASK_FIELDS = {"task": "stage", "map_set": "map_set", "map": "map_id", "i
 # ``mjnav train`` option -> A3CConfig field.
 _TRAIN_FIELDS = {"seed": "seed", "steps": "total_steps",
                  "workers": "workers", "envs_per_worker": "envs_per_worker", "rollout": "rollout",
-                 "update_groups": "update_groups",
+                 "update_groups": "update_groups", "vtrace": "vtrace",
                  "gamma": "gamma", "gae_lambda": "gae_lambda", "reward_scale": "reward_scale",
                  "wall_penalty_weight": "wall_penalty_weight",
                  "entropy_coef": "entropy_coef", "optimizer": "optimizer", "lr": "lr",
@@ -373,6 +373,9 @@ def add_train(subparsers) -> None:
     t.add_argument("--update-groups", metavar="G", type=int, default=None,
                    help=f"learn each rollout in G updates of K/G environments each, acting at batch K "
                         f"(default: {d['update_groups']})")
+    t.add_argument("--vtrace", action=argparse.BooleanOptionalAction, default=None,
+                   help=f"correct later update groups' off-policy lag with V-trace weights "
+                        f"(default: {d['vtrace']})")
     t.add_argument("--gamma", metavar="G", type=float, default=None, help=f"discount (default: {d['gamma']})")
     t.add_argument("--gae-lambda", metavar="L", type=float, default=None,
                    help=f"GAE lambda, 1 for plain n-step returns (default: {d['gae_lambda']})")

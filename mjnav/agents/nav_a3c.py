@@ -443,6 +443,13 @@ def choose_actions(logits: torch.Tensor, rng: np.random.Generator, greedy: bool 
     return np.minimum((np.cumsum(p, axis=1) <= u).sum(axis=1), p.shape[1] - 1).astype(np.int64)
 
 
+def action_log_probs(logits: torch.Tensor, actions) -> np.ndarray:
+    """``log pi(action)`` (B...,) float32 of policy logits (B..., A) at ``actions`` (B...,) ints."""
+    log_probs = F.log_softmax(logits.detach().float(), dim=-1)
+    index = torch.as_tensor(np.asarray(actions), dtype=torch.long).unsqueeze(-1)
+    return log_probs.gather(-1, index).squeeze(-1).numpy()
+
+
 # ----------------------------------------------------------------------------------------------
 # 4. Auxiliary targets (numpy)
 # ----------------------------------------------------------------------------------------------

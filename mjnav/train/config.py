@@ -83,6 +83,10 @@ class A3CConfig:
     # (benchmarks/update_cost.py; speed in benchmarks/results/train_speed.md).  1: every update
     # is on-policy (A3C's own shape).
     update_groups: int = 1
+    # Correct a later group's returns and advantages for that lag with V-trace's truncated
+    # importance weights min(1, pi / mu) (Espeholt et al. 2018); on-policy updates have weights of
+    # 1 (to rounding), so with one group it changes nothing.  progress.csv logs their mean (rho).
+    vtrace: bool = True
     gamma: float = 0.99             # Mnih et al.
     # Plain n-step returns (lambda = 1, Mnih et al.'s A3C) over the 40-step rollout: the
     # rollout-40 runs above used them.  GAE(0.95) (Schulman et al. 2016; one flag) weighs a
@@ -200,6 +204,7 @@ class A3CConfig:
         check_choice("lr_schedule", self.lr_schedule, SCHEDULES)
         check_choice("entropy_schedule", self.entropy_schedule, SCHEDULES)
         self.eval_greedy = check_bool("eval_greedy", self.eval_greedy)
+        self.vtrace = check_bool("vtrace", self.vtrace)
         if isinstance(self.net, dict):
             self.net = NavA3CConfig.from_dict(self.net)
         if not isinstance(self.net, NavA3CConfig):
@@ -273,7 +278,7 @@ NAMED_CONFIGS: dict[str, dict] = {
     "paper": {
         "lr": 1e-4, "lr_schedule": "constant", "rollout": 20, "gae_lambda": 1.0, "reward_scale": 1.0,
         "entropy_coef": 1e-3, "entropy_schedule": "constant",
-        "depth1_coef": 33.0, "depth2_coef": 33.0, "loop_coef": 1.0, "envs_per_worker": 1,
+        "depth1_coef": 33.0, "depth2_coef": 33.0, "loop_coef": 1.0, "envs_per_worker": 1, "vtrace": False,
         "net": {"reward_input_scale": 1.0, "velocity_input": False, "encoder_layer_norm": False},
     },
 }

@@ -1,4 +1,4 @@
-"""Learning from a rollout: GAE(lambda) returns, the weighted A3C + auxiliary loss, the Hogwild hand-off.
+"""Learning from a rollout: GAE(lambda) (or V-trace) returns, the weighted A3C + auxiliary loss, the Hogwild hand-off.
 
 One update of a worker (ikostrikov/pytorch-a3c's loop, batched over the worker's K
 environments)::
@@ -19,12 +19,14 @@ import math
 import numpy as np
 import torch
 
-from mjnav.agents.nav_a3c import NavA3C, NavA3COutput, a3c_losses, depth_targets, non_finite_parameters
+from mjnav.agents.nav_a3c import (NavA3C, NavA3COutput, a3c_losses, action_log_probs, depth_targets,
+                                  non_finite_parameters)
 from mjnav.suite.nav_maze import WALL_PENALTY
 from mjnav.train.config import A3CConfig
 
 
-def gae_returns(rewards, ended, final_values, values, bootstrap_value, gamma: float, lam: float):
+def gae_returns(rewards, ended, final_values, values, bootstrap_value, gamma: float, lam: float,
+                rho=None):
     """GAE(lambda) advantages and their returns (advantage + value) of a rollout, float32.
 
     ``rewards``, ``ended``, ``final_values``, ``values``: (T,) or (T, K); ``bootstrap_value``: V
@@ -33,6 +35,13 @@ def gae_returns(rewards, ended, final_values, values, bootstrap_value, gamma: fl
     terminal has 0) and nothing after it; other steps to the next step's value.
     ``delta_t = r_t + gamma * V_next - V_t``, ``A_t = delta_t + gamma * lam * A_{t+1}`` within an
     episode.  ``lam = 1`` gives plain n-step returns (Mnih et al.'s A3C).
+
+    ``rho`` (same shape as ``rewards``): truncated importance weights ``min(1, pi / mu)`` of the
+    actions taken, for a rollout acted by older weights ``mu``.  Then
+    ``A_t = rho_t * delta_t + gamma * lam * rho_t * A_{t+1}``: V-trace's targets (Espeholt et al.
+    2018, eq. 1, with c = lambda * rho) as returns, and, as the policy's advantage,
+    ``rho_t * (r_t + gamma * ((1 - lam) V_{t+1} + lam * v_{t+1}) - V_t)``; all-ones ``rho`` is
+    GAE(lambda) itself.
     """
     rewards = np.asarray(rewards, np.float64)
     ended = np.asarray(ended, dtype=bool)
@@ -40,10 +49,11 @@ def gae_returns(rewards, ended, final_values, values, bootstrap_value, gamma: fl
     next_values = np.concatenate([values[1:], np.asarray(bootstrap_value, np.float64)[None]], axis=0)
     next_values = np.where(ended, np.asarray(final_values, np.float64), next_values)
     deltas = rewards + gamma * next_values - values
+    rho = np.ones_like(deltas) if rho is None else np.asarray(rho, np.float64)
     advantages = np.empty_like(deltas)
     running = np.zeros(deltas.shape[1:])
     for t in reversed(range(len(deltas))):
-        running = deltas[t] + gamma * lam * np.where(ended[t], 0.0, running)
+        running = rho[t] * (deltas[t] + gamma * lam * np.where(ended[t], 0.0, running))
         advantages[t] = running
     return (advantages + values).astype(np.float32), advantages.astype(np.float32)
 
@@ -67,6 +77,9 @@ def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
     The extra observation is the one after the rollout: its value is the bootstrap (detached);
     its other outputs are dropped.  In the returns the wall penalty is weighted by
     ``config.wall_penalty_weight`` and the rewards are scaled by ``config.reward_scale``.
+    With ``config.vtrace`` the returns and advantages are corrected for a rollout acted by
+    older weights than ``model``'s (a later update group's) by the truncated importance weights
+    of :func:`gae_returns`; ``losses["rho"]`` is their mean (1 when on-policy; not in ``total``).
     Returns ``(losses, returns, advantages)``: :func:`a3c_losses`' terms plus ``total`` (to
     backpropagate), and the (T, K) numpy targets used.
     """
@@ -77,12 +90,18 @@ def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
                 velocity=torch.from_numpy(ro.velocity) if net.velocity_input else None)
     values = out.value.detach().double().numpy()
     rewards = ro.rewards + (config.wall_penalty_weight - 1.0) * WALL_PENALTY * ro.walls
+    rho = None
+    if config.vtrace:
+        log_ratio = action_log_probs(out.logits[:T], ro.actions) - ro.behaviour_logp
+        rho = np.minimum(1.0, np.exp(log_ratio.astype(np.float64)))
     returns, advantages = gae_returns(rewards * config.reward_scale, ro.ended, ro.final_values,
-                                      values[:T], values[T], config.gamma, config.gae_lambda)
+                                      values[:T], values[T], config.gamma, config.gae_lambda, rho)
     head = NavA3COutput(*(None if v is None else v[:T] for v in out[:5]), state=out.state)
     depth = depth_targets(ro.depth[:T], net) if (net.depth1 or net.depth2) else None
     losses = a3c_losses(head, ro.actions, returns, advantages, depth, ro.loop[:T])
     losses["total"] = total_loss(losses, config, step)
+    if rho is not None:
+        losses["rho"] = torch.tensor(rho.mean())
     return losses, returns, advantages
 
 

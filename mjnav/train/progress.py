@@ -16,7 +16,7 @@ LOSS_NAMES = ("total", *LOSS_TERMS)
 
 PROGRESS_FIELDS = ("step", "wall_time", "steps_per_s", "updates", "episodes", "episode_reward",
                    "goals", "wall_steps", "episode_length", *(f"loss_{k}" for k in LOSS_NAMES),
-                   "grad_norm", "grad_clipped", "loop_positive", "worker_restarts")
+                   "grad_norm", "grad_clipped", "loop_positive", "rho", "worker_restarts")
 
 
 class RunLog:
@@ -24,7 +24,8 @@ class RunLog:
 
     One row per log interval: the interval's mean episode reward, goals, steps touching a wall
     and length, mean loss terms, mean gradient norm and the fraction of updates the clip
-    shortened, the fraction of positive loop-closure labels, and agent steps/s.
+    shortened, the fraction of positive loop-closure labels, the mean V-trace weight ``rho``
+    (1: on-policy) and agent steps/s.
     """
 
     def __init__(self, out: Path, total_steps: int, start_step: int, wall_offset: float,
@@ -55,7 +56,7 @@ class RunLog:
     def _reset_interval(self):
         self.ep = {"reward": [], "goals": [], "wall_steps": [], "length": []}
         self.loss_sums = dict.fromkeys(LOSS_NAMES, 0.0)
-        self.norm_sum = self.clipped = self.loop_sum = 0.0
+        self.norm_sum = self.clipped = self.loop_sum = self.rho_sum = 0.0
         self.n_updates = 0
 
     def wall_time(self) -> float:
@@ -75,6 +76,7 @@ class RunLog:
         self.norm_sum += stats["grad_norm"]
         self.clipped += float(stats["clipped"])
         self.loop_sum += stats["loop_positive"]
+        self.rho_sum += stats["losses"].get("rho", 1.0)
         self.n_updates += 1
 
     def tick(self, step: int):
@@ -102,7 +104,8 @@ class RunLog:
                "episode_length": mean(self.ep["length"]),
                **{f"loss_{k}": (self.loss_sums[k] / n if n else "") for k in LOSS_NAMES},
                "grad_norm": self.norm_sum / n if n else "", "grad_clipped": self.clipped / n if n else "",
-               "loop_positive": self.loop_sum / n if n else "", "worker_restarts": totals["restarts"]}
+               "loop_positive": self.loop_sum / n if n else "", "rho": self.rho_sum / n if n else "",
+               "worker_restarts": totals["restarts"]}
         with open(self.path, "a", newline="") as f:
             csv.DictWriter(f, PROGRESS_FIELDS).writerow(row)
         tb = self.writer

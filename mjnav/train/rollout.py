@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mjnav.agents.nav_a3c import (LoopClosureTracker, NavA3C, State, choose_actions, policy_step,
-                                  velocity_features)
+from mjnav.agents.nav_a3c import (LoopClosureTracker, NavA3C, State, action_log_probs, choose_actions,
+                                  policy_step, velocity_features)
 
 
 @dataclass
@@ -40,6 +40,7 @@ class Rollout:
     first: np.ndarray
     loop: np.ndarray
     actions: np.ndarray
+    behaviour_logp: np.ndarray
     rewards: np.ndarray
     walls: np.ndarray
     ended: np.ndarray
@@ -54,6 +55,7 @@ class Rollout:
                    prev_action=np.zeros((T + 1, K), np.int64), prev_reward=np.zeros((T + 1, K), np.float32),
                    velocity=np.zeros((T + 1, K, 3), np.float32), first=np.zeros((T + 1, K), bool),
                    loop=np.zeros((T + 1, K), np.float32), actions=np.zeros((T, K), np.int64),
+                   behaviour_logp=np.zeros((T, K), np.float32),
                    rewards=np.zeros((T, K), np.float64), walls=np.zeros((T, K), bool),
                    ended=np.zeros((T, K), bool),
                    final_values=np.zeros((T, K), np.float64), state0=state0)
@@ -138,6 +140,7 @@ class BatchedActor:
                                                     self.state, self._velocity(ro, t))
                 actions = choose_actions(logits, self.rng)
                 ro.actions[t] = actions
+                ro.behaviour_logp[t] = action_log_probs(logits, actions)
                 respawned = np.zeros(K, bool)
                 for k, env in enumerate(self.envs):
                     ts = env.step(np.int32(actions[k]))
