@@ -192,6 +192,57 @@ def test_gae_hand_computed_and_lambda_one_is_n_step():
     np.testing.assert_allclose(ret1, [1 + gamma * (0 + gamma * 0.3), gamma * 0.3, 2 + gamma * 0.7], rtol=1e-6)
 
 
+def test_vtrace_weights_hand_computed_and_ones_are_gae():
+    r, v, gamma, lam = np.array([1.0, 0.0, 2.0]), np.array([0.5, 0.2, 0.1]), 0.9, 0.8
+    ended = np.array([False, True, False])
+    final = np.array([0.0, 0.3, 0.0])
+    rho = np.array([0.5, 0.25, 1.0])
+    ret, adv = gae_returns(r, ended, final, v, 0.7, gamma, lam, rho)
+    d2 = 2.0 + gamma * 0.7 - 0.1
+    d1 = 0.0 + gamma * 0.3 - 0.2
+    d0 = 1.0 + gamma * 0.2 - 0.5
+    np.testing.assert_allclose(adv, [0.5 * (d0 + gamma * lam * 0.25 * d1), 0.25 * d1, d2], rtol=1e-6)
+    np.testing.assert_allclose(ret, adv + v, rtol=1e-6)
+    on_policy = gae_returns(r, ended, final, v, 0.7, gamma, lam, np.ones(3))
+    for a, b in zip(on_policy, gae_returns(r, ended, final, v, 0.7, gamma, lam)):
+        np.testing.assert_array_equal(a, b)
+
+
+def _policy_head_preferring(model: NavA3C, action: int | None) -> NavA3C:
+    """Zeroes ``model``'s policy head: a uniform policy, or (``action``) one that takes only it."""
+    with torch.no_grad():
+        model.policy.weight.zero_()
+        model.policy.bias.zero_()
+        if action is not None:
+            model.policy.bias[action] = 30.0
+    return model
+
+
+def test_learn_weighs_a_rollout_acted_by_other_weights():
+    """Acted by a uniform policy, learned by one that only takes action 0: the V-trace weight
+    is 1 (clipped) where action 0 was taken and ~0 elsewhere, and so is every advantage there."""
+    torch.manual_seed(0)
+    behaviour = _policy_head_preferring(NavA3C(NavA3CConfig(image_size=32)), None)
+    ro = BatchedActor([ScriptedEnv(length=50), ScriptedEnv(length=50)], behaviour,
+                      np.random.default_rng(0)).collect(12)
+    np.testing.assert_allclose(ro.behaviour_logp, np.log(0.25), rtol=1e-6)
+    config = tiny_config(gae_lambda=1.0)
+    on, on_returns, _ = learn(behaviour, ro, config)          # the weights that acted
+    assert on["rho"].item() == pytest.approx(1.0, abs=1e-6)
+    _, plain_returns, _ = learn(behaviour, ro, dataclasses.replace(config, vtrace=False))
+    np.testing.assert_allclose(on_returns, plain_returns, rtol=1e-5)
+
+    target = _policy_head_preferring(NavA3C(NavA3CConfig(image_size=32)), 0)
+    target.load_state_dict({k: v for k, v in behaviour.state_dict().items() if not k.startswith("policy")},
+                           strict=False)
+    off, _, advantages = learn(target, ro, config)
+    taken = ro.actions == 0
+    assert 0 < taken.sum() < taken.size
+    assert off["rho"].item() == pytest.approx(taken.mean(), abs=1e-6)
+    np.testing.assert_allclose(advantages[~taken], 0.0, atol=1e-6)
+    assert np.all(advantages[taken] != 0)
+
+
 @pytest.mark.parametrize("velocity_input", [False, True])
 def test_policy_step_matches_model_step(velocity_input):
     torch.manual_seed(0)
@@ -737,7 +788,8 @@ def test_train_argument_parsing(tmp_path):
                 "--steps", "2e6", "--workers", "2", "--lr", "1e-4", "--net", "depth2=false",
                 "--image-size", "64", "--optimizer", "rmsprop", "--envs-per-worker", "4",
                 "--gae-lambda", "1", "--entropy-coef", "0.02", "--set", "depth1_coef=33",
-                "--update-groups", "2")
+                "--update-groups", "2", "--no-vtrace")
+    assert cfg.vtrace is False and parse("--task", STAGE).vtrace is True
     assert cfg.task.train_map_ids == (1, 5, 9, 10, 11, 12) and cfg.total_steps == 2_000_000
     assert cfg.workers == 2 and cfg.lr == 1e-4 and cfg.optimizer == "rmsprop"
     assert cfg.envs_per_worker == 4 and cfg.gae_lambda == 1.0 and cfg.entropy_coef == 0.02
@@ -747,7 +799,8 @@ def test_train_argument_parsing(tmp_path):
     assert parse("--task", STAGE, "--episode-steps", "50").task.episode_steps == 50
     paper = parse("--task", STAGE, "--config", "paper")
     assert (paper.lr, paper.gae_lambda, paper.reward_scale, paper.entropy_coef, paper.depth1_coef,
-            paper.envs_per_worker, paper.net.reward_input_scale) == (1e-4, 1.0, 1.0, 1e-3, 33.0, 1, 1.0)
+            paper.envs_per_worker, paper.net.reward_input_scale, paper.vtrace
+            ) == (1e-4, 1.0, 1.0, 1e-3, 33.0, 1, 1.0, False)
     assert parse("--task", STAGE, "--config", "paper", "--lr", "3e-4").lr == 3e-4   # options win
     for bad, match in (((), "--task is required"),
                        (("--task", "nope"), "unknown nav_maze task"),
