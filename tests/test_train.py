@@ -226,7 +226,7 @@ def test_learn_weighs_a_rollout_acted_by_other_weights():
     ro = BatchedActor([ScriptedEnv(length=50), ScriptedEnv(length=50)], behaviour,
                       np.random.default_rng(0)).collect(12)
     np.testing.assert_allclose(ro.behaviour_logp, np.log(0.25), rtol=1e-6)
-    config = tiny_config(gae_lambda=1.0)
+    config = tiny_config(gae_lambda=1.0, vtrace=True)
     on, on_returns, _ = learn(behaviour, ro, config)          # the weights that acted
     assert on["rho"].item() == pytest.approx(1.0, abs=1e-6)
     _, plain_returns, _ = learn(behaviour, ro, dataclasses.replace(config, vtrace=False))
@@ -788,8 +788,8 @@ def test_train_argument_parsing(tmp_path):
                 "--steps", "2e6", "--workers", "2", "--lr", "1e-4", "--net", "depth2=false",
                 "--image-size", "64", "--optimizer", "rmsprop", "--envs-per-worker", "4",
                 "--gae-lambda", "1", "--entropy-coef", "0.02", "--set", "depth1_coef=33",
-                "--update-groups", "2", "--no-vtrace")
-    assert cfg.vtrace is False and parse("--task", STAGE).vtrace is True
+                "--update-groups", "2", "--vtrace")
+    assert cfg.vtrace is True and parse("--task", STAGE).vtrace is False
     assert cfg.task.train_map_ids == (1, 5, 9, 10, 11, 12) and cfg.total_steps == 2_000_000
     assert cfg.workers == 2 and cfg.lr == 1e-4 and cfg.optimizer == "rmsprop"
     assert cfg.envs_per_worker == 4 and cfg.gae_lambda == 1.0 and cfg.entropy_coef == 0.02
@@ -799,8 +799,7 @@ def test_train_argument_parsing(tmp_path):
     assert parse("--task", STAGE, "--episode-steps", "50").task.episode_steps == 50
     paper = parse("--task", STAGE, "--config", "paper")
     assert (paper.lr, paper.gae_lambda, paper.reward_scale, paper.entropy_coef, paper.depth1_coef,
-            paper.envs_per_worker, paper.net.reward_input_scale, paper.vtrace
-            ) == (1e-4, 1.0, 1.0, 1e-3, 33.0, 1, 1.0, False)
+            paper.envs_per_worker, paper.net.reward_input_scale) == (1e-4, 1.0, 1.0, 1e-3, 33.0, 1, 1.0)
     assert parse("--task", STAGE, "--config", "paper", "--lr", "3e-4").lr == 3e-4   # options win
     for bad, match in (((), "--task is required"),
                        (("--task", "nope"), "unknown nav_maze task"),

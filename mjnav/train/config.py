@@ -84,9 +84,12 @@ class A3CConfig:
     # is on-policy (A3C's own shape).
     update_groups: int = 1
     # Correct a later group's returns and advantages for that lag with V-trace's truncated
-    # importance weights min(1, pi / mu) (Espeholt et al. 2018); on-policy updates have weights of
-    # 1 (to rounding), so with one group it changes nothing.  progress.csv logs their mean (rho).
-    vtrace: bool = True
+    # importance weights min(1, pi / mu) (Espeholt et al. 2018; on-policy updates have weights of
+    # 1); progress.csv logs their mean (rho) either way.  Off: on map 169 with 16 environments in 8 groups it
+    # learned more slowly than without (39.2 against 52.5 reward at 2M, one seed;
+    # benchmarks/results/learning/map169_stage1_groups16x8_vtrace_lr15.md): weights of ~0.97 per
+    # step cut a 40-step trace to ~0.3, and with it the long rollout's reach back from a goal.
+    vtrace: bool = False
     gamma: float = 0.99             # Mnih et al.
     # Plain n-step returns (lambda = 1, Mnih et al.'s A3C) over the 40-step rollout: the
     # rollout-40 runs above used them.  GAE(0.95) (Schulman et al. 2016; one flag) weighs a
@@ -278,7 +281,7 @@ NAMED_CONFIGS: dict[str, dict] = {
     "paper": {
         "lr": 1e-4, "lr_schedule": "constant", "rollout": 20, "gae_lambda": 1.0, "reward_scale": 1.0,
         "entropy_coef": 1e-3, "entropy_schedule": "constant",
-        "depth1_coef": 33.0, "depth2_coef": 33.0, "loop_coef": 1.0, "envs_per_worker": 1, "vtrace": False,
+        "depth1_coef": 33.0, "depth2_coef": 33.0, "loop_coef": 1.0, "envs_per_worker": 1,
         "net": {"reward_input_scale": 1.0, "velocity_input": False, "encoder_layer_norm": False},
     },
 }

@@ -77,9 +77,10 @@ def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
     The extra observation is the one after the rollout: its value is the bootstrap (detached);
     its other outputs are dropped.  In the returns the wall penalty is weighted by
     ``config.wall_penalty_weight`` and the rewards are scaled by ``config.reward_scale``.
-    With ``config.vtrace`` the returns and advantages are corrected for a rollout acted by
-    older weights than ``model``'s (a later update group's) by the truncated importance weights
-    of :func:`gae_returns`; ``losses["rho"]`` is their mean (1 when on-policy; not in ``total``).
+    ``losses["rho"]`` (not in ``total``) is the mean truncated importance weight
+    ``min(1, pi / mu)`` of the actions, ``model``'s policy against the one that acted: 1 when
+    on-policy, less for a later update group's rollout.  With ``config.vtrace`` the returns and
+    advantages are corrected by these weights (:func:`gae_returns`).
     Returns ``(losses, returns, advantages)``: :func:`a3c_losses`' terms plus ``total`` (to
     backpropagate), and the (T, K) numpy targets used.
     """
@@ -90,18 +91,16 @@ def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
                 velocity=torch.from_numpy(ro.velocity) if net.velocity_input else None)
     values = out.value.detach().double().numpy()
     rewards = ro.rewards + (config.wall_penalty_weight - 1.0) * WALL_PENALTY * ro.walls
-    rho = None
-    if config.vtrace:
-        log_ratio = action_log_probs(out.logits[:T], ro.actions) - ro.behaviour_logp
-        rho = np.minimum(1.0, np.exp(log_ratio.astype(np.float64)))
+    log_ratio = action_log_probs(out.logits[:T], ro.actions) - ro.behaviour_logp
+    rho = np.minimum(1.0, np.exp(log_ratio.astype(np.float64)))
     returns, advantages = gae_returns(rewards * config.reward_scale, ro.ended, ro.final_values,
-                                      values[:T], values[T], config.gamma, config.gae_lambda, rho)
+                                      values[:T], values[T], config.gamma, config.gae_lambda,
+                                      rho if config.vtrace else None)
     head = NavA3COutput(*(None if v is None else v[:T] for v in out[:5]), state=out.state)
     depth = depth_targets(ro.depth[:T], net) if (net.depth1 or net.depth2) else None
     losses = a3c_losses(head, ro.actions, returns, advantages, depth, ro.loop[:T])
     losses["total"] = total_loss(losses, config, step)
-    if rho is not None:
-        losses["rho"] = torch.tensor(rho.mean())
+    losses["rho"] = torch.tensor(rho.mean())
     return losses, returns, advantages
 
 

@@ -24,8 +24,8 @@ class RunLog:
 
     One row per log interval: the interval's mean episode reward, goals, steps touching a wall
     and length, mean loss terms, mean gradient norm and the fraction of updates the clip
-    shortened, the fraction of positive loop-closure labels, the mean V-trace weight ``rho``
-    (1: on-policy) and agent steps/s.
+    shortened, the fraction of positive loop-closure labels, the mean truncated importance
+    weight ``rho`` of the actions learned from (1: on-policy) and agent steps/s.
     """
 
     def __init__(self, out: Path, total_steps: int, start_step: int, wall_offset: float,
@@ -76,7 +76,7 @@ class RunLog:
         self.norm_sum += stats["grad_norm"]
         self.clipped += float(stats["clipped"])
         self.loop_sum += stats["loop_positive"]
-        self.rho_sum += stats["losses"].get("rho", 1.0)
+        self.rho_sum += stats["losses"]["rho"]
         self.n_updates += 1
 
     def tick(self, step: int):
