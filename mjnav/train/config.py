@@ -85,8 +85,8 @@ class A3CConfig:
     update_groups: int = 1
     # Correct a later group's returns and advantages for that lag with V-trace's truncated
     # importance weights min(1, pi / mu) (Espeholt et al. 2018; on-policy updates have weights of
-    # 1); progress.csv logs their mean (rho) either way.  Off: on map 169 with 16 environments in 8 groups it
-    # learned more slowly than without (39.2 against 52.5 reward at 2M, one seed;
+    # 1); progress.csv logs their mean (rho) either way.  Off: on map 169 with 16 environments in
+    # 8 groups it learned more slowly than without (39.2 against 52.5 reward at 2M, one seed;
     # benchmarks/results/learning/map169_stage1_groups16x8_vtrace_lr15.md): weights of ~0.97 per
     # step cut a 40-step trace to ~0.3, and with it the long rollout's reach back from a goal.
     vtrace: bool = False

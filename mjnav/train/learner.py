@@ -1,4 +1,4 @@
-"""Learning from a rollout: GAE(lambda) (or V-trace) returns, the weighted A3C + auxiliary loss, the Hogwild hand-off.
+"""Learning from a rollout: GAE(lambda) or V-trace returns, the A3C + auxiliary loss, the Hogwild hand-off.
 
 One update of a worker (ikostrikov/pytorch-a3c's loop, batched over the worker's K
 environments)::
