@@ -54,8 +54,8 @@ def _latency_ci(records: list[dict], seed: int = 0) -> tuple[float, float, float
 
 
 # Settings the train command above spells out, or that do not change what is learned.
-_SPELLED_OUT = {"task", "net", "total_steps", "workers", "envs_per_worker", "rollout", "lr_schedule",
-                "seed", "eval_episodes", "eval_greedy", "log_interval_s", "checkpoint_interval_s",
+_SPELLED_OUT = {"task", "net", "total_steps", "workers", "envs_per_worker", "update_groups", "rollout",
+                "lr_schedule", "seed", "eval_episodes", "eval_greedy", "log_interval_s", "checkpoint_interval_s",
                 "stall_timeout_s", "max_worker_restarts"}
 
 
@@ -188,6 +188,7 @@ def main() -> None:
     for run, cfg in zip(args.runs, configs):
         lines.append(f"mjnav train --task {cfg.task.stage} --map {cfg.task.map_ids[0]} --steps {cfg.total_steps} "
                      f"--workers {cfg.workers} --envs-per-worker {cfg.envs_per_worker} "
+                     f"--update-groups {cfg.update_groups} "
                      f"--rollout {cfg.rollout} --lr-schedule {cfg.lr_schedule} "
                      f"--seed {cfg.seed} --eval-episodes 0{_other_settings(cfg)} --out {run}")
     target = f" --target {args.target}" if args.target else ""
