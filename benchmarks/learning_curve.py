@@ -109,6 +109,34 @@ def _plot(runs: list[Path], rows: dict[str, dict], name: str, paper_row: dict | 
     plt.close(fig)
 
 
+# The metrics --target can name: medians over the seeds' evaluations.
+TARGET_METRICS = ("reward", "goals", "goals_vs_oracle")
+
+
+def _target(text: str) -> tuple[str, float]:
+    """``--target METRIC=VALUE`` parsed, or an argparse error naming what is allowed."""
+    metric, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = math.nan
+    if not sep or metric not in TARGET_METRICS or not math.isfinite(number):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give METRIC=VALUE with METRIC one of {', '.join(TARGET_METRICS)} and a number")
+    return metric, number
+
+
+def _window_table(runs: list[Path], configs: list[A3CConfig], windows: int = 10) -> list[str]:
+    """Markdown rows: each run's training goals per episode over each tenth of its steps."""
+    spans = [curves.read_curve(run / "progress.csv").window_means("goals", windows) for run in runs]
+    label = lambda a, b: f"{a / 1e6:.1f}-{b / 1e6:.1f}M"  # noqa: E731
+    lines = ["| steps | " + " | ".join(label(a, b) for a, b, _ in spans[0]) + " |",
+             "|---|" + "---|" * len(spans[0])]
+    for cfg, run_spans in zip(configs, spans):
+        lines.append(f"| seed {cfg.seed} | " + " | ".join(_fmt(m, 1) for _, _, m in run_spans) + " |")
+    return lines
+
+
 def _fmt(x, digits=2) -> str:
     x = float(x)
     return "–" if not math.isfinite(x) else f"{x:.{digits}f}"
@@ -122,8 +150,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--evals", type=Path, default=Path("results/learning"))
-    parser.add_argument("--target", default=None, metavar="METRIC=VALUE",
-                        help="reward=100 or goals_vs_oracle=0.65: checked on the median over seeds")
+    parser.add_argument("--target", default=None, metavar="METRIC=VALUE", type=_target,
+                        help="e.g. reward=100 or goals_vs_oracle=0.65: checked on the median over seeds")
     args = parser.parse_args()
 
     configs = [A3CConfig.from_dict(json.loads((run / "config.json").read_text())) for run in args.runs]
@@ -179,10 +207,12 @@ def main() -> None:
                      f"{paper_row['reward']} | {paper_row['goals']} | | {paper_row['latency']} | "
                      f"{paper_row['di_median']} (median, Manhattan) | |")
     if args.target:
-        metric, _, value = args.target.partition("=")
+        metric, value = args.target
         got = medians[metric]
-        lines += ["", f"Target: median {metric} >= {value}: **{got:.2f} "
-                      f"{'met' if got >= float(value) else 'not met'}**."]
+        lines += ["", f"Target: median {metric} >= {value:g}: **{got:.2f} "
+                      f"{'met' if got >= value else 'not met'}**."]
+    lines += ["", "Training goals per episode (apples on), the mean over the episodes that ended in "
+                  "each tenth of the run:", "", *_window_table(args.runs, configs)]
     runs = " ".join(str(r) for r in args.runs)
     lines += ["", "Regenerate:", "", "```bash"]
     for run, cfg in zip(args.runs, configs):
@@ -191,7 +221,7 @@ def main() -> None:
                      f"--update-groups {cfg.update_groups} "
                      f"--rollout {cfg.rollout} --lr-schedule {cfg.lr_schedule} "
                      f"--seed {cfg.seed} --eval-episodes 0{_other_settings(cfg)} --out {run}")
-    target = f" --target {args.target}" if args.target else ""
+    target = f" --target {args.target[0]}={args.target[1]:g}" if args.target else ""
     lines += [f"python benchmarks/learning_curve.py {runs} --name {args.name} --episodes {args.episodes}{target}",
               "```", ""]
     (OUT / f"{args.name}.md").write_text("\n".join(lines))

@@ -25,6 +25,7 @@ class Curve:
     steps: np.ndarray        # Agent steps (summed over the workers) at the row.
     reward: np.ndarray       # Mean episode reward of the episodes that ended in the interval.
     goals: np.ndarray        # Their mean goals per episode.
+    episodes: np.ndarray     # How many episodes ended in the interval (at least 1 per row).
     last_step: int           # The last row's step, episodes or not (0 for an empty file).
     wall_time: float         # The last row's wall time in seconds (0.0 for an empty file).
 
@@ -41,12 +42,28 @@ class Curve:
             return float("nan")
         return float(np.mean(values[-max(1, round(fraction * len(values))):]))
 
+    def window_means(self, metric: str = "goals", windows: int = 10) -> list[tuple[int, int, float]]:
+        """The run from step 0 to its last step cut into ``windows`` equal spans of agent steps:
+        ``(start, end, mean)`` for each, ``mean`` being ``metric`` over the episodes that ended
+        in ``(start, end]`` (each row weighted by its episode count), nan where none did."""
+        if not isinstance(windows, int) or windows < 1:
+            raise ValueError(f"windows must be a positive int, got {windows!r}")
+        values = getattr(self, metric)
+        edges = np.linspace(0, self.last_step, windows + 1).round().astype(np.int64)
+        spans = []
+        for start, end in zip(edges[:-1], edges[1:]):
+            inside = (self.steps > start) & (self.steps <= end)
+            mean = (float(np.average(values[inside], weights=self.episodes[inside]))
+                    if inside.any() else float("nan"))
+            spans.append((int(start), int(end), mean))
+        return spans
+
 
 def read_curve(progress) -> Curve:
     """Reads a ``progress.csv`` written by :mod:`mjnav.train`; a FileNotFoundError names a
     missing file."""
-    steps, reward, goals = [], [], []
-    last_step, wall = 0, 0.0
+    steps, reward, goals, episodes = [], [], [], []
+    last_step, wall, total = 0, 0.0, 0
     with open(Path(progress), newline="") as f:
         for row in csv.DictReader(f):
             last_step, wall = int(float(row["step"])), float(row["wall_time"])
@@ -54,8 +71,12 @@ def read_curve(progress) -> Curve:
                 steps.append(last_step)
                 reward.append(float(row["episode_reward"]))
                 goals.append(float(row["goals"]))
-    return Curve(np.array(steps, dtype=np.int64), np.array(reward), np.array(goals), last_step,
-                 wall)
+                # The column counts episodes since the run began; after a resume from an older
+                # checkpoint it can step back, so a row counts at least its own one episode.
+                episodes.append(max(1, int(row["episodes"]) - total))
+            total = int(row["episodes"])
+    return Curve(np.array(steps, dtype=np.int64), np.array(reward), np.array(goals),
+                 np.array(episodes, dtype=np.int64), last_step, wall)
 
 
 def smoothed(steps: np.ndarray, values: np.ndarray, points: int = 15
