@@ -312,7 +312,7 @@ _TRAIN_FIELDS = {"seed": "seed", "steps": "total_steps",
                  "workers": "workers", "envs_per_worker": "envs_per_worker", "rollout": "rollout",
                  "update_groups": "update_groups", "vtrace": "vtrace",
                  "gamma": "gamma", "gae_lambda": "gae_lambda", "reward_scale": "reward_scale",
-                 "wall_penalty_weight": "wall_penalty_weight",
+                 "wall_penalty_weight": "wall_penalty_weight", "novelty_bonus": "novelty_bonus",
                  "entropy_coef": "entropy_coef", "optimizer": "optimizer", "lr": "lr",
                  "lr_schedule": "lr_schedule", "entropy_schedule": "entropy_schedule",
                  "grad_clip": "max_grad_norm",
@@ -384,6 +384,9 @@ def add_train(subparsers) -> None:
     t.add_argument("--wall-penalty-weight", metavar="W", type=float, default=None,
                    help=f"weight of the -0.2 wall penalty in the returns; the evaluated reward keeps "
                         f"it (default: {d['wall_penalty_weight']})")
+    t.add_argument("--novelty-bonus", metavar="B", type=float, default=None,
+                   help=f"reward in the returns for each step into a maze cell new to the trip, "
+                        f"falling to 0 at the last step; 0 is off (default: {d['novelty_bonus']})")
     t.add_argument("--entropy-coef", metavar="C", type=float, default=None,
                    help=f"entropy cost (default: {d['entropy_coef']})")
     t.add_argument("--entropy-schedule", choices=SCHEDULES, default=None,

@@ -49,16 +49,20 @@ def tiny_config(**kw) -> A3CConfig:
 
 class ScriptedEnv(dm_env.Environment):
     """Rewards 1, 2, 3, ... (one per step overall); episodes of ``length`` steps whose last step
-    has discount ``final_discount`` (1.0: a time limit; 0.0: a terminal)."""
+    has discount ``final_discount`` (1.0: a time limit; 0.0: a terminal).  The agent is at
+    x = 0.3 m x its steps since the episode began or it last respawned (at the overall steps
+    ``respawn_steps``), so it enters cell x = 1 on its 4th step of a trip."""
 
     class Task:
         def __init__(self):
             self.random = np.random.RandomState(7)
             self.last_events = StepEvents()
 
-    def __init__(self, length=3, final_discount=1.0, size=32, wall_steps=()):
+    def __init__(self, length=3, final_discount=1.0, size=32, wall_steps=(), respawn_steps=()):
         self.length, self.final_discount, self.size = length, final_discount, size
         self.wall_steps = set(wall_steps)  # Overall step numbers (1, 2, ...) that touch a wall.
+        self.respawn_steps = set(respawn_steps)
+        self.trip = 0
         self.task = self.Task()
         self.t = self.k = 0
 
@@ -66,17 +70,20 @@ class ScriptedEnv(dm_env.Environment):
         return {"rgb": np.full((self.size, self.size, 3), 10 * self.t % 256, np.uint8),
                 "depth": np.ones((self.size, self.size), np.float32),
                 "prev_action": np.int32(prev_action), "prev_reward": np.float32(prev_reward),
-                "velocity": np.zeros(3, np.float32), "position": np.array([0.3 * self.k, 0.0], np.float32)}
+                "velocity": np.zeros(3, np.float32),
+                "position": np.array([0.3 * self.trip + 0.05, 0.5], np.float32)}
 
     def reset(self):
-        self.k = 0
+        self.k = self.trip = 0
         return dm_env.restart(self._obs(-1, 0.0))
 
     def step(self, action):
         self.t += 1
         self.k += 1
+        self.trip = 0 if self.t in self.respawn_steps else self.trip + 1
         reward = float(self.t)
-        self.task.last_events = StepEvents(wall=self.t in self.wall_steps)
+        self.task.last_events = StepEvents(wall=self.t in self.wall_steps,
+                                           respawn_position=(0.05, 0.5) if self.trip == 0 else None)
         obs = self._obs(int(action), reward)
         if self.k == self.length:
             return dm_env.TimeStep(dm_env.StepType.LAST, reward, self.final_discount, obs)
@@ -151,6 +158,40 @@ def test_wall_penalty_weight_reweights_only_wall_steps(weight):
     np.testing.assert_allclose(returns[:, 0], expected, rtol=1e-5)
     actor.collect(6)                        # the episode's last step is step 10
     assert actor.pop_episodes() == [{"reward": 55.0, "goals": 0, "wall_steps": 2, "length": 10}]
+
+
+def test_novelty_bonus_pays_each_cells_first_entry_per_trip():
+    """Env 0 respawns at its 6th step (back to x = 0.05 m), env 1's episode ends at its 5th (the
+    reset takes no step): each enters cell x = 1 on the 4th step of every trip (x = 1.25 m) and
+    nowhere else new; those steps earn the bonus."""
+    gamma, c, bonus = 0.9, 0.5, 0.5
+    envs = [ScriptedEnv(length=20, respawn_steps=(6,)), ScriptedEnv(length=5)]
+    actor = BatchedActor(envs, constant_value_model(c), np.random.default_rng(0))
+    ro = actor.collect(10)
+    novel = [False, False, False, True, False, False, False, False, False, True]
+    assert ro.novel[:, 0].tolist() == novel                 # trip 2 starts at index 5, at x = 0.05
+    assert np.flatnonzero(ro.novel[:, 1]).tolist() == [3, 8]  # episode 2's first step is index 5
+    config = tiny_config(gamma=gamma, gae_lambda=1.0, reward_scale=1.0, novelty_bonus=bonus,
+                         novelty_schedule="constant")
+    _, returns, _ = learn(actor.model, ro, config)
+    r = [t + 1 + bonus * n for t, n in enumerate(novel)]
+    expected = [sum(gamma ** j * r[i + j] for j in range(10 - i)) + gamma ** (10 - i) * c for i in range(10)]
+    np.testing.assert_allclose(returns[:, 0], expected, rtol=1e-5)
+    _, plain, _ = learn(actor.model, ro, dataclasses.replace(config, novelty_bonus=0.0))
+    assert np.all(returns[:, 0] > plain[:, 0])
+    assert actor.pop_episodes()[0]["reward"] == 15.0         # the environment's reward has no bonus
+
+
+def test_novelty_bonus_falls_to_zero_at_the_last_step():
+    config = tiny_config(novelty_bonus=0.4, total_steps=1000)
+    assert config.novelty_schedule == "linear"
+    assert config.novelty_bonus_at(0) == 0.4 and config.novelty_bonus_at(1000) == 0.0
+    assert config.novelty_bonus_at(750) == pytest.approx(0.1)
+    assert tiny_config(novelty_bonus=0.4, novelty_schedule="constant").novelty_bonus_at(10 ** 6) == 0.4
+    with pytest.raises(ValueError, match="novelty_bonus"):
+        tiny_config(novelty_bonus=-1.0)
+    with pytest.raises(ValueError, match="novelty_schedule.*'cosine'"):
+        tiny_config(novelty_schedule="cosine")
 
 
 def test_a_split_rollout_is_what_its_environments_alone_give():

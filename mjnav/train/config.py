@@ -26,7 +26,8 @@ from mjnav.suite.nav_maze import STAGES
 # config.json's layout: 2 since the task became one TaskSpec under "task"; version 1 (no
 # "config_version" key) had the task's fields flat beside the learner's and is read as well.
 CONFIG_VERSION = 2
-# How the learning rate and the entropy cost change over a run (A3CConfig.lr_at, entropy_coef_at).
+# How the learning rate, the entropy cost and the novelty bonus change over a run
+# (A3CConfig.lr_at, entropy_coef_at, novelty_bonus_at).
 SCHEDULES = ("constant", "linear")
 # Version 1's environment keys, and the TaskSpec field each became (the rest of the spec was in
 # "task_kwargs").
@@ -110,6 +111,13 @@ class A3CConfig:
     # the early policy leaning on walls instead (benchmarks/results/learning/map127_stage1_wall0.md);
     # map 169 was learned by the longer rollout below with the penalty.  So the paper's 1.
     wall_penalty_weight: float = 1.0
+    # A reward in the environment's units (goal 10, apple 1), in the returns only, for each step
+    # into a maze cell the agent has not entered on its current trip (since the episode began or
+    # it last respawned): a count-based exploration bonus (mjnav/train/novelty.py).  0: off, as
+    # in the paper.
+    novelty_bonus: float = 0.0
+    # "linear": the bonus falls to 0 at total_steps, so a run ends on the task's own reward.
+    novelty_schedule: str = "linear"
 
     # --- loss weights ---------------------------------------------------------------------------
     value_coef: float = 0.5         # ikostrikov/pytorch-a3c and DeepMind's baseline cost 0.5.
@@ -190,7 +198,7 @@ class A3CConfig:
                      "stall_timeout_s", "reward_scale"):
             setattr(self, name, check_number(name, getattr(self, name), 0.0, low_open=True))
         for name in ("value_coef", "entropy_coef", "depth1_coef", "depth2_coef", "loop_coef",
-                     "wall_penalty_weight"):
+                     "wall_penalty_weight", "novelty_bonus"):
             setattr(self, name, check_number(name, getattr(self, name), 0.0))
         self.gamma = check_number("gamma", self.gamma, 0.0, 1.0, low_open=True)
         self.gae_lambda = check_number("gae_lambda", self.gae_lambda, 0.0, 1.0)  # 1: plain n-step returns.
@@ -206,6 +214,7 @@ class A3CConfig:
         check_choice("optimizer", self.optimizer, ("adam", "rmsprop"))
         check_choice("lr_schedule", self.lr_schedule, SCHEDULES)
         check_choice("entropy_schedule", self.entropy_schedule, SCHEDULES)
+        check_choice("novelty_schedule", self.novelty_schedule, SCHEDULES)
         self.eval_greedy = check_bool("eval_greedy", self.eval_greedy)
         self.vtrace = check_bool("vtrace", self.vtrace)
         if isinstance(self.net, dict):
@@ -221,6 +230,10 @@ class A3CConfig:
     def entropy_coef_at(self, step: int) -> float:
         """The entropy cost after ``step`` agent steps, per ``entropy_schedule``."""
         return self.entropy_coef * _schedule_factor(self.entropy_schedule, step, self.total_steps)
+
+    def novelty_bonus_at(self, step: int) -> float:
+        """The novelty bonus after ``step`` agent steps, per ``novelty_schedule``."""
+        return self.novelty_bonus * _schedule_factor(self.novelty_schedule, step, self.total_steps)
 
     @property
     def batch_size(self) -> int:
@@ -280,7 +293,7 @@ NAMED_CONFIGS: dict[str, dict] = {
     "mjnav": {},
     "paper": {
         "lr": 1e-4, "lr_schedule": "constant", "rollout": 20, "gae_lambda": 1.0, "reward_scale": 1.0,
-        "entropy_coef": 1e-3, "entropy_schedule": "constant",
+        "entropy_coef": 1e-3, "entropy_schedule": "constant", "novelty_bonus": 0.0,
         "depth1_coef": 33.0, "depth2_coef": 33.0, "loop_coef": 1.0, "envs_per_worker": 1,
         "net": {"reward_input_scale": 1.0, "velocity_input": False, "encoder_layer_norm": False},
     },

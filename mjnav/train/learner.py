@@ -76,7 +76,8 @@ def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
 
     The extra observation is the one after the rollout: its value is the bootstrap (detached);
     its other outputs are dropped.  In the returns the wall penalty is weighted by
-    ``config.wall_penalty_weight`` and the rewards are scaled by ``config.reward_scale``.
+    ``config.wall_penalty_weight``, steps into a cell new to their trip earn
+    ``config.novelty_bonus_at(step)``, and the rewards are scaled by ``config.reward_scale``.
     ``losses["rho"]`` (not in ``total``) is the mean truncated importance weight
     ``min(1, pi / mu)`` of the actions, ``model``'s policy against the one that acted: 1 when
     on-policy, less for a later update group's rollout.  With ``config.vtrace`` the returns and
@@ -90,7 +91,8 @@ def learn(model: NavA3C, ro, config: A3CConfig, step: int = 0):
                 torch.from_numpy(ro.prev_reward), ro.state0, done_mask=torch.from_numpy(ro.first),
                 velocity=torch.from_numpy(ro.velocity) if net.velocity_input else None)
     values = out.value.detach().double().numpy()
-    rewards = ro.rewards + (config.wall_penalty_weight - 1.0) * WALL_PENALTY * ro.walls
+    rewards = (ro.rewards + (config.wall_penalty_weight - 1.0) * WALL_PENALTY * ro.walls
+               + config.novelty_bonus_at(step) * ro.novel)
     log_ratio = action_log_probs(out.logits[:T], ro.actions) - ro.behaviour_logp
     rho = np.minimum(1.0, np.exp(log_ratio.astype(np.float64)))
     returns, advantages = gae_returns(rewards * config.reward_scale, ro.ended, ro.final_values,

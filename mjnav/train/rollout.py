@@ -16,6 +16,7 @@ import torch
 
 from mjnav.agents.nav_a3c import (LoopClosureTracker, NavA3C, State, action_log_probs, choose_actions,
                                   policy_step, velocity_features)
+from mjnav.train.novelty import CellVisits
 
 
 @dataclass
@@ -26,7 +27,8 @@ class Rollout:
     whole rollout into depth classes in one call), ``prev_action``, ``prev_reward``,
     ``velocity`` (network features; zeros unless the model takes them), ``first`` (the step starts an episode: the learner's
     done_mask) and ``loop`` (loop-closure labels).  Per step, (T, K): ``actions``, ``rewards``
-    (raw), ``walls`` (the agent touched a wall in this step), ``ended`` (the episode ended at
+    (raw), ``walls`` (the agent touched a wall in this step), ``novel`` (it entered a maze cell
+    new to its trip: :class:`mjnav.train.novelty.CellVisits`), ``ended`` (the episode ended at
     this step), ``final_values`` (where ended: the env's discount x V(final observation), the
     time-limit bootstrap; 0 for a true terminal).
     ``state0``: the LSTM state before step 0, each (K, hidden).
@@ -43,6 +45,7 @@ class Rollout:
     behaviour_logp: np.ndarray
     rewards: np.ndarray
     walls: np.ndarray
+    novel: np.ndarray
     ended: np.ndarray
     final_values: np.ndarray
     state0: State
@@ -57,7 +60,7 @@ class Rollout:
                    loop=np.zeros((T + 1, K), np.float32), actions=np.zeros((T, K), np.int64),
                    behaviour_logp=np.zeros((T, K), np.float32),
                    rewards=np.zeros((T, K), np.float64), walls=np.zeros((T, K), bool),
-                   ended=np.zeros((T, K), bool),
+                   novel=np.zeros((T, K), bool), ended=np.zeros((T, K), bool),
                    final_values=np.zeros((T, K), np.float64), state0=state0)
 
     @property
@@ -108,6 +111,7 @@ class BatchedActor:
         self.episode_length = np.zeros(K, np.int64)
         self.episodes: list[dict] = []
         self._loop_label = self.loop.add(self._positions())
+        self.visits = CellVisits(self._positions())
 
     def _positions(self) -> np.ndarray:
         return np.stack([ts.observation["position"] for ts in self.timesteps])
@@ -151,6 +155,7 @@ class BatchedActor:
                     ro.walls[t, k] = events.wall
                     respawned[k] = events.respawn_position is not None
                     ro.ended[t, k] = ts.last()
+                ro.novel[t] = self.visits.add(self._positions(), respawned)
                 self.episode_reward += ro.rewards[t]
                 self.episode_walls += ro.walls[t]
                 self.episode_length += 1
@@ -188,6 +193,7 @@ class BatchedActor:
         keep[torch.as_tensor(rows)] = 0.0
         self.state = tuple(s * keep for s in self.state)
         self.loop.reset(rows)
+        self.visits.restart(rows, self._positions()[rows])
 
     def pop_episodes(self) -> list[dict]:
         """The episodes finished since the last call."""
