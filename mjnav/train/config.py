@@ -113,8 +113,10 @@ class A3CConfig:
     wall_penalty_weight: float = 1.0
     # A reward in the environment's units (goal 10, apple 1), in the returns only, for each step
     # into a maze cell the agent has not entered on its current trip (since the episode began or
-    # it last respawned): a count-based exploration bonus (mjnav/train/novelty.py).  0: off, as
-    # in the paper.
+    # it last respawned): a count-based exploration bonus (mjnav/train/novelty.py).  0.5 took map
+    # 169 from 73.0 to 180.7 reward at 2M (one seed, lr 1.5e-3;
+    # benchmarks/results/learning/map169_stage1_lr15_novelty05.md).  0 (off, as in the paper)
+    # until it is measured on more seeds and maps: the defaults' results were measured without it.
     novelty_bonus: float = 0.0
     # "linear": the bonus falls to 0 at total_steps, so a run ends on the task's own reward.
     novelty_schedule: str = "linear"
