@@ -129,8 +129,7 @@ def _target(text: str) -> tuple[str, float]:
 def _window_table(runs: list[Path], configs: list[A3CConfig], windows: int = 10) -> list[str]:
     """Markdown rows: each run's training goals per episode over each tenth of its steps."""
     spans = [curves.read_curve(run / "progress.csv").window_means("goals", windows) for run in runs]
-    label = lambda a, b: f"{a / 1e6:.1f}-{b / 1e6:.1f}M"  # noqa: E731
-    lines = ["| steps | " + " | ".join(label(a, b) for a, b, _ in spans[0]) + " |",
+    lines = ["| steps | " + " | ".join(f"{a / 1e6:.1f}-{b / 1e6:.1f}M" for a, b, _ in spans[0]) + " |",
              "|---|" + "---|" * len(spans[0])]
     for cfg, run_spans in zip(configs, spans):
         lines.append(f"| seed {cfg.seed} | " + " | ".join(_fmt(m, 1) for _, _, m in run_spans) + " |")
