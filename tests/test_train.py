@@ -138,8 +138,8 @@ def test_rollout_returns_hand_computed(final_discount):
     np.testing.assert_allclose(returns[3:, 1], [Q3, Q4], rtol=1e-5)
     every = np.stack([expected, [expected1[0], 2 + gamma * (3 + gamma * Q3), 3 + gamma * Q3, Q3, Q4]], 1)
     assert losses["value"].item() == pytest.approx(0.5 * np.mean((every - c) ** 2), rel=1e-5)
-    assert actor.pop_episodes() == [{"reward": 6.0, "goals": 0, "wall_steps": 0, "length": 3},
-                                    {"reward": 10.0, "goals": 0, "wall_steps": 0, "length": 4}]
+    assert actor.pop_episodes() == [{"reward": 6.0, "goals": 0, "wall_steps": 0, "novel_cells": 0, "length": 3},
+                                    {"reward": 10.0, "goals": 0, "wall_steps": 0, "novel_cells": 1, "length": 4}]
 
 
 @pytest.mark.parametrize("weight", [0.0, 0.5, 1.0])
@@ -157,7 +157,8 @@ def test_wall_penalty_weight_reweights_only_wall_steps(weight):
     expected = [sum(gamma ** j * r[i + j] for j in range(4 - i)) + gamma ** (4 - i) * c for i in range(4)]
     np.testing.assert_allclose(returns[:, 0], expected, rtol=1e-5)
     actor.collect(6)                        # the episode's last step is step 10
-    assert actor.pop_episodes() == [{"reward": 55.0, "goals": 0, "wall_steps": 2, "length": 10}]
+    assert actor.pop_episodes() == [{"reward": 55.0, "goals": 0, "wall_steps": 2, "novel_cells": 3,
+                                     "length": 10}]  # cells x = 1, 2, 3 at steps 4, 7, 10
 
 
 def test_novelty_bonus_pays_each_cells_first_entry_per_trip():
@@ -179,7 +180,9 @@ def test_novelty_bonus_pays_each_cells_first_entry_per_trip():
     np.testing.assert_allclose(returns[:, 0], expected, rtol=1e-5)
     _, plain, _ = learn(actor.model, ro, dataclasses.replace(config, novelty_bonus=0.0))
     assert np.all(returns[:, 0] > plain[:, 0])
-    assert actor.pop_episodes()[0]["reward"] == 15.0         # the environment's reward has no bonus
+    episodes = actor.pop_episodes()                          # env 1's two episodes
+    assert episodes[0]["reward"] == 15.0                     # the environment's reward has no bonus
+    assert [e["novel_cells"] for e in episodes] == [1, 1]
 
 
 def test_novelty_bonus_falls_to_zero_at_the_last_step():

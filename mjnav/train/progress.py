@@ -15,15 +15,15 @@ from mjnav.agents.nav_a3c import LOSS_TERMS
 LOSS_NAMES = ("total", *LOSS_TERMS)
 
 PROGRESS_FIELDS = ("step", "wall_time", "steps_per_s", "updates", "episodes", "episode_reward",
-                   "goals", "wall_steps", "episode_length", *(f"loss_{k}" for k in LOSS_NAMES),
+                   "goals", "wall_steps", "episode_length", "novel_cells", *(f"loss_{k}" for k in LOSS_NAMES),
                    "grad_norm", "grad_clipped", "loop_positive", "rho", "worker_restarts")
 
 
 class RunLog:
     """progress.csv, TensorBoard and the progress bar (or a line per interval off a terminal).
 
-    One row per log interval: the interval's mean episode reward, goals, steps touching a wall
-    and length, mean loss terms, mean gradient norm and the fraction of updates the clip
+    One row per log interval: the interval's mean episode reward, goals, steps touching a wall,
+    length and steps into a cell new to their trip (``novel_cells``: what a novelty bonus pays), mean loss terms, mean gradient norm and the fraction of updates the clip
     shortened, the fraction of positive loop-closure labels, the mean truncated importance
     weight ``rho`` of the actions learned from (1: on-policy) and agent steps/s.
     """
@@ -54,7 +54,7 @@ class RunLog:
         self._reset_interval()
 
     def _reset_interval(self):
-        self.ep = {"reward": [], "goals": [], "wall_steps": [], "length": []}
+        self.ep = {"reward": [], "goals": [], "wall_steps": [], "length": [], "novel_cells": []}
         self.loss_sums = dict.fromkeys(LOSS_NAMES, 0.0)
         self.norm_sum = self.clipped = self.loop_sum = self.rho_sum = 0.0
         self.n_updates = 0
@@ -64,7 +64,7 @@ class RunLog:
         return self.wall_offset + time.monotonic() - self.t0
 
     def episode(self, stats: dict):
-        """Adds a finished episode (its reward, goals, wall steps and length) to the interval."""
+        """Adds a finished episode (its reward, goals, wall steps, length, novel cells) to the interval."""
         for k in self.ep:
             self.ep[k].append(stats[k])
         self.recent.append(stats["reward"])
@@ -101,7 +101,7 @@ class RunLog:
                "updates": totals["updates"], "episodes": totals["episodes"],
                "episode_reward": mean(self.ep["reward"]), "goals": mean(self.ep["goals"]),
                "wall_steps": mean(self.ep["wall_steps"]),
-               "episode_length": mean(self.ep["length"]),
+               "episode_length": mean(self.ep["length"]), "novel_cells": mean(self.ep["novel_cells"]),
                **{f"loss_{k}": (self.loss_sums[k] / n if n else "") for k in LOSS_NAMES},
                "grad_norm": self.norm_sum / n if n else "", "grad_clipped": self.clipped / n if n else "",
                "loop_positive": self.loop_sum / n if n else "", "rho": self.rho_sum / n if n else "",

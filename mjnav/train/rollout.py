@@ -92,8 +92,9 @@ class Rollout:
 class BatchedActor:
     """A worker's K environments between rollouts, acted on by one model.
 
-    Finished episodes pile up in ``episodes`` as ``{"reward", "goals", "wall_steps", "length"}``
-    dicts (``wall_steps``: steps spent touching a wall).  The model must be synced with the
+    Finished episodes pile up in ``episodes`` as ``{"reward", "goals", "wall_steps", "novel_cells",
+    "length"}`` dicts (``wall_steps``: steps spent touching a wall; ``novel_cells``: steps that
+    entered a cell new to their trip, the steps a novelty bonus pays).  The model must be synced with the
     shared weights before each :meth:`collect`.
     """
 
@@ -108,6 +109,7 @@ class BatchedActor:
         self.episode_reward = np.zeros(K)
         self.episode_goals = np.zeros(K, np.int64)
         self.episode_walls = np.zeros(K, np.int64)
+        self.episode_novel = np.zeros(K, np.int64)
         self.episode_length = np.zeros(K, np.int64)
         self.episodes: list[dict] = []
         self._loop_label = self.loop.add(self._positions())
@@ -158,6 +160,7 @@ class BatchedActor:
                 ro.novel[t] = self.visits.add(self._positions(), respawned)
                 self.episode_reward += ro.rewards[t]
                 self.episode_walls += ro.walls[t]
+                self.episode_novel += ro.novel[t]
                 self.episode_length += 1
                 if ro.ended[t].any():
                     self._end_episodes(ro, t, np.flatnonzero(ro.ended[t]))
@@ -183,11 +186,13 @@ class BatchedActor:
             self.episodes.append({"reward": float(self.episode_reward[k]),
                                   "goals": int(self.episode_goals[k]),
                                   "wall_steps": int(self.episode_walls[k]),
+                                  "novel_cells": int(self.episode_novel[k]),
                                   "length": int(self.episode_length[k])})
             self.timesteps[k] = self.envs[k].reset()
         self.episode_reward[rows] = 0.0
         self.episode_goals[rows] = 0
         self.episode_walls[rows] = 0
+        self.episode_novel[rows] = 0
         self.episode_length[rows] = 0
         keep = torch.ones(len(self.envs), 1)
         keep[torch.as_tensor(rows)] = 0.0
