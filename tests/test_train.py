@@ -120,7 +120,7 @@ def test_rollout_returns_hand_computed(final_discount):
     assert ro.prev_action[0, 0] == -1 and ro.prev_action[3, 0] == -1 and ro.prev_reward[3, 0] == 0
     assert ro.final_values[2, 0] == pytest.approx(c * final_discount)
     assert ro.final_values[3, 1] == pytest.approx(c)              # env 1 is a time limit
-    config = tiny_config(gamma=gamma, gae_lambda=1.0, reward_scale=1.0)
+    config = tiny_config(gamma=gamma, gae_lambda=1.0, reward_scale=1.0, novelty_bonus=0.0)
     losses, returns, advantages = learn(model, ro, config)
     # By hand: a time limit bootstraps from V(final obs) = c; a terminal does not.
     R4 = 5 + gamma * c                     # bootstrap: V(obs after the rollout) = c
@@ -151,7 +151,7 @@ def test_wall_penalty_weight_reweights_only_wall_steps(weight):
     ro = actor.collect(4)
     assert ro.walls[:, 0].tolist() == [False, True, True, False]
     _, returns, _ = learn(actor.model, ro, tiny_config(gamma=gamma, gae_lambda=1.0, reward_scale=1.0,
-                                                       wall_penalty_weight=weight))
+                                                       wall_penalty_weight=weight, novelty_bonus=0.0))
     shift = (weight - 1.0) * -0.2
     r = [1.0, 2.0 + shift, 3.0 + shift, 4.0]
     expected = [sum(gamma ** j * r[i + j] for j in range(4 - i)) + gamma ** (4 - i) * c for i in range(4)]
@@ -881,6 +881,12 @@ def test_version_1_configs_are_read_as_their_task():
     assert cfg.to_dict()["config_version"] == 2 and A3CConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="config_version 7 is not one this mjnav reads"):
         A3CConfig.from_dict({**cfg.to_dict(), "config_version": 7})
+
+
+def test_configs_from_before_the_novelty_bonus_resume_without_it():
+    d = A3CConfig(novelty_bonus=0.5).to_dict()
+    del d["novelty_bonus"]                     # as config.json files written before the bonus
+    assert A3CConfig.from_dict(d).novelty_bonus == 0.0
 
 
 def test_is_checkpoint_path(tmp_path):

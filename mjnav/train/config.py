@@ -113,11 +113,13 @@ class A3CConfig:
     wall_penalty_weight: float = 1.0
     # A reward in the environment's units (goal 10, apple 1), in the returns only, for each step
     # into a maze cell the agent has not entered on its current trip (since the episode began or
-    # it last respawned): a count-based exploration bonus (mjnav/train/novelty.py).  0.5 took map
-    # 169 from 73.0 to 180.7 reward at 2M (one seed, lr 1.5e-3;
-    # benchmarks/results/learning/map169_stage1_lr15_novelty05.md).  0 (off, as in the paper)
-    # until it is measured on more seeds and maps: the defaults' results were measured without it.
-    novelty_bonus: float = 0.0
+    # it last respawned): a count-based exploration bonus (mjnav/train/novelty.py).  Measured
+    # against 0 on the same seeds (benchmarks/results/learning/): map 127 at 1M, median of 3
+    # 115.3 against 102.7, every seed higher (map127_stage1_novelty05.md); map 246 at 1M, 1.02 of
+    # the oracle's goals against 0.73 (map246_stage1_novelty05_1M.md); map 169 at 2M with lr
+    # 1.5e-3, median of 2 189.2 against 77.1 (map169_stage1_lr15_novelty05.md); maps 336 and 445
+    # (goals 20-22 cells away) at 1M, 0.12 and 0.26 against 0.02 and 0.11.  The paper has none (0).
+    novelty_bonus: float = 0.5
     # "linear": the bonus falls to 0 at total_steps, so a run ends on the task's own reward.
     novelty_schedule: str = "linear"
 
@@ -261,6 +263,7 @@ class A3CConfig:
         elif version not in (1, CONFIG_VERSION):
             raise ValueError(f"config_version {version!r} is not one this mjnav reads "
                              f"(1 or {CONFIG_VERSION}); a newer mjnav wrote it")
+        d.setdefault("novelty_bonus", 0.0)  # Configs from before the bonus existed ran without it.
         check_fields("A3CConfig keys", d, (f.name for f in dataclasses.fields(cls)))
         return cls(**d)
 
