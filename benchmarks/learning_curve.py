@@ -219,7 +219,8 @@ def main() -> None:
                      f"--workers {cfg.workers} --envs-per-worker {cfg.envs_per_worker} "
                      f"--update-groups {cfg.update_groups} "
                      f"--rollout {cfg.rollout} --lr-schedule {cfg.lr_schedule} "
-                     f"--novelty-bonus {cfg.novelty_bonus:g} --seed {cfg.seed} --eval-episodes 0{_other_settings(cfg)} --out {run}")
+                     f"--novelty-bonus {cfg.novelty_bonus:g} --seed {cfg.seed} --eval-episodes 0"
+                     f"{_other_settings(cfg)} --out {run}")
     target = f" --target {args.target[0]}={args.target[1]:g}" if args.target else ""
     lines += [f"python benchmarks/learning_curve.py {runs} --name {args.name} --episodes {args.episodes}{target}",
               "```", ""]

@@ -15,7 +15,8 @@ from mjnav.agents.nav_a3c import LOSS_TERMS
 LOSS_NAMES = ("total", *LOSS_TERMS)
 
 PROGRESS_FIELDS = ("step", "wall_time", "steps_per_s", "updates", "episodes", "episode_reward",
-                   "goals", "wall_steps", "episode_length", "novel_cells", *(f"loss_{k}" for k in LOSS_NAMES),
+                   "goals", "wall_steps", "episode_length", "novel_cells",
+                   *(f"loss_{k}" for k in LOSS_NAMES),
                    "grad_norm", "grad_clipped", "loop_positive", "rho", "worker_restarts")
 
 
@@ -23,9 +24,10 @@ class RunLog:
     """progress.csv, TensorBoard and the progress bar (or a line per interval off a terminal).
 
     One row per log interval: the interval's mean episode reward, goals, steps touching a wall,
-    length and steps into a cell new to their trip (``novel_cells``: what a novelty bonus pays), mean loss terms, mean gradient norm and the fraction of updates the clip
-    shortened, the fraction of positive loop-closure labels, the mean truncated importance
-    weight ``rho`` of the actions learned from (1: on-policy) and agent steps/s.
+    length and steps into a cell new to their trip (``novel_cells``: what a novelty bonus pays),
+    mean loss terms, mean gradient norm and the fraction of updates the clip shortened, the
+    fraction of positive loop-closure labels, the mean truncated importance weight ``rho`` of
+    the actions learned from (1: on-policy) and agent steps/s.
     """
 
     def __init__(self, out: Path, total_steps: int, start_step: int, wall_offset: float,

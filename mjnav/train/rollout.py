@@ -94,8 +94,8 @@ class BatchedActor:
 
     Finished episodes pile up in ``episodes`` as ``{"reward", "goals", "wall_steps", "novel_cells",
     "length"}`` dicts (``wall_steps``: steps spent touching a wall; ``novel_cells``: steps that
-    entered a cell new to their trip, the steps a novelty bonus pays).  The model must be synced with the
-    shared weights before each :meth:`collect`.
+    entered a cell new to their trip, the steps a novelty bonus pays).  The model must be synced
+    with the shared weights before each :meth:`collect`.
     """
 
     def __init__(self, envs, model: NavA3C, rng: np.random.Generator):
