@@ -86,17 +86,22 @@ def _plot(runs: list[Path], rows: dict[str, dict], name: str, paper_row: dict | 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    run_curves = [curves.read_curve(run / "progress.csv") for run in runs]
+    panels = [("reward", "episode reward"), ("goals", "goals per episode")]
+    # Runs trained before progress.csv had the column have no novel-cell curve.
+    if any(np.isfinite(c.novel_cells).any() for c in run_curves):
+        panels.append(("novel_cells", "steps into a cell new to the trip, per episode"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4), sharex=True)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for ax, key, label in ((axes[0], "reward", "episode reward"), (axes[1], "goals", "goals per episode")):
-        for i, run in enumerate(runs):
-            c = curves.read_curve(run / "progress.csv")
-            values = c.reward if key == "reward" else c.goals
+    for ax, (key, label) in zip(axes, panels):
+        for i, (run, c) in enumerate(zip(runs, run_curves)):
+            values = getattr(c, key)
             ax.plot(c.steps, values, color=colours[i % len(colours)], alpha=0.25, lw=1)
             ax.plot(*curves.smoothed(c.steps, values), color=colours[i % len(colours)], lw=2,
                     label=f"{run.name} (training, apples on)")
         for agent, style in (("random", ":"), ("oracle", "--")):
-            ax.axhline(float(rows[agent][key]), ls=style, color="k", lw=1, label=f"{agent} (evaluation)")
+            if key in rows[agent]:
+                ax.axhline(float(rows[agent][key]), ls=style, color="k", lw=1, label=f"{agent} (evaluation)")
         if paper_row is not None and key in paper_row:
             ax.axhline(float(paper_row[key]), color="tab:green", lw=1, ls="--",
                        label="paper NavA3C+D1D2L, mean of its 10 maps")

@@ -26,6 +26,7 @@ class Curve:
     reward: np.ndarray       # Mean episode reward of the episodes that ended in the interval.
     goals: np.ndarray        # Their mean goals per episode.
     episodes: np.ndarray     # How many episodes ended in the interval (at least 1 per row).
+    novel_cells: np.ndarray  # Their mean steps into a cell new to the trip (nan in files without the column).
     last_step: int           # The last row's step, episodes or not (0 for an empty file).
     wall_time: float         # The last row's wall time in seconds (0.0 for an empty file).
 
@@ -62,7 +63,7 @@ class Curve:
 def read_curve(progress) -> Curve:
     """Reads a ``progress.csv`` written by :mod:`mjnav.train`; a FileNotFoundError names a
     missing file."""
-    steps, reward, goals, episodes = [], [], [], []
+    steps, reward, goals, episodes, novel = [], [], [], [], []
     last_step, wall, total = 0, 0.0, 0
     with open(Path(progress), newline="") as f:
         for row in csv.DictReader(f):
@@ -71,12 +72,13 @@ def read_curve(progress) -> Curve:
                 steps.append(last_step)
                 reward.append(float(row["episode_reward"]))
                 goals.append(float(row["goals"]))
+                novel.append(float(row.get("novel_cells") or "nan"))
                 # The column counts episodes since the run began; after a resume from an older
                 # checkpoint it can step back, so a row counts at least its own one episode.
                 episodes.append(max(1, int(row["episodes"]) - total))
             total = int(row["episodes"])
     return Curve(np.array(steps, dtype=np.int64), np.array(reward), np.array(goals),
-                 np.array(episodes, dtype=np.int64), last_step, wall)
+                 np.array(episodes, dtype=np.int64), np.array(novel), last_step, wall)
 
 
 def smoothed(steps: np.ndarray, values: np.ndarray, points: int = 15

@@ -30,6 +30,15 @@ def test_read_curve_keeps_intervals_with_episodes(tmp_path):
     assert c.final("reward", fraction=0.67) == 35.0         # round(2.01) = 2 rows.
     assert c.final("goals", fraction=1.0) == pytest.approx(7.0 / 3)
     assert c.episodes.tolist() == [1, 2, 1]
+    assert np.isnan(c.novel_cells).all()                   # A file from before the column.
+
+
+def test_novel_cells_follow_the_rows_with_episodes(tmp_path):
+    path = tmp_path / "progress.csv"
+    header, *rows = PROGRESS.splitlines()
+    novel = ["12.5", "", "30.0", "", "41.0"]
+    path.write_text("\n".join([header + ",novel_cells"] + [f"{r},{n}" for r, n in zip(rows, novel)]) + "\n")
+    assert curves.read_curve(path).novel_cells.tolist() == [12.5, 30.0, 41.0]
 
 
 def test_window_means_weigh_rows_by_their_episodes(tmp_path):
