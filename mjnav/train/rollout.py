@@ -19,6 +19,12 @@ from mjnav.agents.nav_a3c import (LoopClosureTracker, NavA3C, State, action_log_
 from mjnav.train.novelty import CellVisits
 
 
+# The running episodes' statistics, one record per environment; a finished episode's record is
+# what :class:`BatchedActor` reports for it.
+EPISODE_STATS = np.dtype([("reward", np.float64), ("goals", np.int64), ("wall_steps", np.int64),
+                          ("novel_cells", np.int64), ("length", np.int64)])
+
+
 @dataclass
 class Rollout:
     """K environments' rollout of T steps, plus the observation after it (index T) for the bootstrap.
@@ -92,10 +98,10 @@ class Rollout:
 class BatchedActor:
     """A worker's K environments between rollouts, acted on by one model.
 
-    Finished episodes pile up in ``episodes`` as ``{"reward", "goals", "wall_steps", "novel_cells",
-    "length"}`` dicts (``wall_steps``: steps spent touching a wall; ``novel_cells``: steps that
-    entered a cell new to their trip, the steps a novelty bonus pays).  The model must be synced
-    with the shared weights before each :meth:`collect`.
+    Finished episodes pile up in ``episodes`` as dicts of :data:`EPISODE_STATS`' fields
+    (``wall_steps``: steps spent touching a wall; ``novel_cells``: steps that entered a cell new
+    to their trip, the steps a novelty bonus pays).  The model must be synced with the shared
+    weights before each :meth:`collect`.
     """
 
     def __init__(self, envs, model: NavA3C, rng: np.random.Generator):
@@ -106,11 +112,7 @@ class BatchedActor:
         self.loop = LoopClosureTracker(self.cfg, K)
         self.state = model.initial_state(K)
         self.timesteps = [env.reset() for env in self.envs]
-        self.episode_reward = np.zeros(K)
-        self.episode_goals = np.zeros(K, np.int64)
-        self.episode_walls = np.zeros(K, np.int64)
-        self.episode_novel = np.zeros(K, np.int64)
-        self.episode_length = np.zeros(K, np.int64)
+        self.running = np.zeros(K, EPISODE_STATS)
         self.episodes: list[dict] = []
         self._loop_label = self.loop.add(self._positions())
         self.visits = CellVisits(self._positions())
@@ -153,15 +155,15 @@ class BatchedActor:
                     self.timesteps[k] = ts
                     ro.rewards[t, k] = ts.reward
                     events = env.task.last_events
-                    self.episode_goals[k] += int(events.goal)
+                    self.running["goals"][k] += int(events.goal)
                     ro.walls[t, k] = events.wall
                     respawned[k] = events.respawn_position is not None
                     ro.ended[t, k] = ts.last()
                 ro.novel[t] = self.visits.add(self._positions(), respawned)
-                self.episode_reward += ro.rewards[t]
-                self.episode_walls += ro.walls[t]
-                self.episode_novel += ro.novel[t]
-                self.episode_length += 1
+                self.running["reward"] += ro.rewards[t]
+                self.running["wall_steps"] += ro.walls[t]
+                self.running["novel_cells"] += ro.novel[t]
+                self.running["length"] += 1
                 if ro.ended[t].any():
                     self._end_episodes(ro, t, np.flatnonzero(ro.ended[t]))
                 self._loop_label = self.loop.add(self._positions(), respawned)
@@ -183,17 +185,9 @@ class BatchedActor:
             _, value, _ = policy_step(self.model, rgb, prev_action, prev_reward, state, velocity)
             ro.final_values[t, rows] = discounts * value.double().numpy()
         for k in rows:
-            self.episodes.append({"reward": float(self.episode_reward[k]),
-                                  "goals": int(self.episode_goals[k]),
-                                  "wall_steps": int(self.episode_walls[k]),
-                                  "novel_cells": int(self.episode_novel[k]),
-                                  "length": int(self.episode_length[k])})
+            self.episodes.append({name: self.running[name][k].item() for name in EPISODE_STATS.names})
             self.timesteps[k] = self.envs[k].reset()
-        self.episode_reward[rows] = 0.0
-        self.episode_goals[rows] = 0
-        self.episode_walls[rows] = 0
-        self.episode_novel[rows] = 0
-        self.episode_length[rows] = 0
+        self.running[rows] = 0
         keep = torch.ones(len(self.envs), 1)
         keep[torch.as_tensor(rows)] = 0.0
         self.state = tuple(s * keep for s in self.state)
