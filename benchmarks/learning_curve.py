@@ -131,9 +131,10 @@ def _target(text: str) -> tuple[str, float]:
     return metric, number
 
 
-def _window_table(runs: list[Path], configs: list[A3CConfig], windows: int = 10) -> list[str]:
-    """Markdown rows: each run's training goals per episode over each tenth of its steps."""
-    spans = [curves.read_curve(run / "progress.csv").window_means("goals", windows) for run in runs]
+def _window_table(runs: list[Path], configs: list[A3CConfig], metric: str = "goals",
+                  windows: int = 10) -> list[str]:
+    """Markdown rows: each run's training ``metric`` per episode over each tenth of its steps."""
+    spans = [curves.read_curve(run / "progress.csv").window_means(metric, windows) for run in runs]
     lines = ["| steps | " + " | ".join(f"{a / 1e6:.1f}-{b / 1e6:.1f}M" for a, b, _ in spans[0]) + " |",
              "|---|" + "---|" * len(spans[0])]
     for cfg, run_spans in zip(configs, spans):
@@ -217,6 +218,9 @@ def main() -> None:
                       f"{'met' if got >= value else 'not met'}**."]
     lines += ["", "Training goals per episode (apples on), the mean over the episodes that ended in "
                   "each tenth of the run:", "", *_window_table(args.runs, configs)]
+    if all(np.isfinite(curves.read_curve(run / "progress.csv").novel_cells).any() for run in args.runs):
+        lines += ["", "Training steps into a cell new to the trip (what the novelty bonus pays), per "
+                      "episode, over the same tenths:", "", *_window_table(args.runs, configs, "novel_cells")]
     runs = " ".join(str(r) for r in args.runs)
     lines += ["", "Regenerate:", "", "```bash"]
     for run, cfg in zip(args.runs, configs):
