@@ -20,6 +20,7 @@ from mjnav.agents.nav_a3c import (LoopClosureTracker, NavA3C, NavA3CConfig, loop
                                   policy_step)
 from mjnav.agents.nav_a3c_agent import (CHECKPOINT_FORMAT, NavA3CAgent, is_checkpoint_path,
                                         resolve_checkpoint_path)
+from mjnav.experiments.grid import TrainSpec
 from mjnav.suite.nav_maze import StepEvents
 from mjnav.suite import TaskSpec
 from mjnav.train import A3CConfig, CheckpointError, NonFiniteWeights, load_checkpoint, save_checkpoint, train
@@ -878,6 +879,7 @@ def test_version_1_configs_are_read_as_their_task():
     assert cfg.task == TaskSpec("random_goal_random_spawn_random_map", train_map_ids=(1, 2, 3),
                                 apple_prob=0.5, image_size=32, episode_steps=60)
     assert cfg.lr_schedule == "constant"       # version 1 without the key predates the schedule
+    assert cfg.novelty_bonus == 0.0            # and the novelty bonus
     assert cfg.to_dict()["config_version"] == 2 and A3CConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="config_version 7 is not one this mjnav reads"):
         A3CConfig.from_dict({**cfg.to_dict(), "config_version": 7})
@@ -887,6 +889,21 @@ def test_configs_from_before_the_novelty_bonus_resume_without_it():
     d = A3CConfig(novelty_bonus=0.5).to_dict()
     del d["novelty_bonus"]                     # as config.json files written before the bonus
     assert A3CConfig.from_dict(d).novelty_bonus == 0.0
+
+
+def test_new_runs_get_the_default_novelty_bonus(tmp_path):
+    """Dicts of overrides (``mjnav train``'s options, the suite's grid) are not old config files."""
+    default = A3CConfig().novelty_bonus
+    assert default > 0
+    assert A3CConfig.from_dict({"task": {"stage": STAGE}}).novelty_bonus == default
+    parser = cli.build_parser()
+    parse = lambda *a: cli.train_config_from_args(parser.parse_args(["train", "--task", STAGE, *a, "--out", str(tmp_path)]))  # noqa: E731
+    assert parse().novelty_bonus == default
+    assert parse("--novelty-bonus", "0").novelty_bonus == 0.0
+    assert parse("--config", "paper").novelty_bonus == 0.0
+    spec = TrainSpec(stage=STAGE, map_set="09x09-training", map_ids=(127,), steps=1000, seed=0, workers=1,
+                     image_size=32, episode_steps=60, apple_prob=0.25, random_textures=False)
+    assert spec.a3c_config().novelty_bonus == default
 
 
 def test_is_checkpoint_path(tmp_path):

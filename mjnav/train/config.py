@@ -257,13 +257,15 @@ class A3CConfig:
         if not isinstance(d, dict):
             raise ValueError(f"an A3C config must be a dict, got {type(d).__name__}")
         d = dict(d)
+        saved = "config_version" in d  # Written by to_dict; a dict of overrides has no version.
         version = d.pop("config_version", 1)
         if version == 1 and not isinstance(d.get("task"), dict):
             d = _from_version_1(d)
         elif version not in (1, CONFIG_VERSION):
             raise ValueError(f"config_version {version!r} is not one this mjnav reads "
                              f"(1 or {CONFIG_VERSION}); a newer mjnav wrote it")
-        d.setdefault("novelty_bonus", 0.0)  # Configs from before the bonus existed ran without it.
+        elif saved:
+            d.setdefault("novelty_bonus", 0.0)  # Version-2 files from before the bonus ran without it.
         check_fields("A3CConfig keys", d, (f.name for f in dataclasses.fields(cls)))
         return cls(**d)
 
@@ -278,7 +280,9 @@ def _schedule_factor(schedule: str, step: int, total_steps: int) -> float:
 def _from_version_1(d: dict) -> dict:
     """A version-1 config dict (task fields flat, the rest in ``task_kwargs``) in version 2's layout."""
     d = dict(d)
-    d.setdefault("lr_schedule", "constant")  # Configs from before the schedule existed ran constant.
+    # Version 1 predates the learning-rate schedule and the novelty bonus: its runs had neither.
+    d.setdefault("lr_schedule", "constant")
+    d.setdefault("novelty_bonus", 0.0)
     spec = dict(d.pop("task_kwargs", None) or {})
     for old, new in _VERSION_1_TASK_KEYS.items():
         if old in d:
