@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 
 from mjnav.agents.nav_a3c import LOSS_TERMS
-from mjnav.train.rollout import EPISODE_STATS
 
 LOSS_NAMES = ("total", *LOSS_TERMS)
 
@@ -57,7 +56,7 @@ class RunLog:
         self._reset_interval()
 
     def _reset_interval(self):
-        self.ep = {name: [] for name in EPISODE_STATS.names}
+        self.ep = {"reward": [], "goals": [], "wall_steps": [], "length": [], "novel_cells": []}
         self.loss_sums = dict.fromkeys(LOSS_NAMES, 0.0)
         self.norm_sum = self.clipped = self.loop_sum = self.rho_sum = 0.0
         self.n_updates = 0
