@@ -80,13 +80,13 @@ def _evaluate(agent: str, config: A3CConfig, episodes: int, workers: int, out: P
     return row
 
 
-def _plot(runs: list[Path], rows: dict[str, dict], name: str, paper_row: dict | None, path: Path) -> None:
+def _plot(runs: list[Path], run_curves: list[curves.Curve], rows: dict[str, dict], name: str, paper_row: dict | None,
+          path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    run_curves = [curves.read_curve(run / "progress.csv") for run in runs]
     panels = [("reward", "episode reward"), ("goals", "goals per episode")]
     # Runs trained before progress.csv had the column have no novel-cell curve.
     if any(np.isfinite(c.novel_cells).any() for c in run_curves):
@@ -131,10 +131,10 @@ def _target(text: str) -> tuple[str, float]:
     return metric, number
 
 
-def _window_table(runs: list[Path], configs: list[A3CConfig], metric: str = "goals",
+def _window_table(run_curves: list[curves.Curve], configs: list[A3CConfig], metric: str = "goals",
                   windows: int = 10) -> list[str]:
     """Markdown rows: each run's training ``metric`` per episode over each tenth of its steps."""
-    spans = [curves.read_curve(run / "progress.csv").window_means(metric, windows) for run in runs]
+    spans = [c.window_means(metric, windows) for c in run_curves]
     lines = ["| steps | " + " | ".join(f"{a / 1e6:.1f}-{b / 1e6:.1f}M" for a, b, _ in spans[0]) + " |",
              "|---|" + "---|" * len(spans[0])]
     for cfg, run_spans in zip(configs, spans):
@@ -162,16 +162,17 @@ def main() -> None:
     configs = [A3CConfig.from_dict(json.loads((run / "config.json").read_text())) for run in args.runs]
     if len({c.task for c in configs}) != 1:
         sys.exit(f"the runs train different tasks: {sorted({str(c.task) for c in configs})}")
+    run_curves = [curves.read_curve(run / "progress.csv") for run in args.runs]
     config = configs[0]
     task = config.task
     rows = {agent: _evaluate(agent, config, args.episodes, args.workers, args.evals / args.name / agent)
             for agent in ("random", "oracle")}
     learned = []
-    for run, cfg in zip(args.runs, configs):
+    for run, cfg, curve in zip(args.runs, configs, run_curves):
         row = _evaluate(str(run / "checkpoint.pt"), cfg, args.episodes, args.workers,
                         args.evals / args.name / run.name)
         row["run"], row["seed"] = run.name, cfg.seed
-        row["trained_steps"] = curves.read_curve(run / "progress.csv").last_step
+        row["trained_steps"] = curve.last_step
         row["goals_vs_oracle"] = float(row["goals"]) / float(rows["oracle"]["goals"])
         learned.append(row)
 
@@ -180,7 +181,7 @@ def main() -> None:
         shutil.copy(run / "progress.csv", OUT / f"{args.name}_seed{cfg.seed}_progress.csv")
     stage = STAGE_NUMBER[task.stage]
     paper_row = _paper_row(task.stage)
-    _plot(args.runs, rows, args.name, paper_row, OUT / f"{args.name}_curve.png")
+    _plot(args.runs, run_curves, rows, args.name, paper_row, OUT / f"{args.name}_curve.png")
 
     head = ("| agent | steps | reward | goals | goals / oracle | latency 1:>1 [95% CI] | DI | SPL |\n"
             "|---|---|---|---|---|---|---|---|")
@@ -217,10 +218,10 @@ def main() -> None:
         lines += ["", f"Target: median {metric} >= {value:g}: **{got:.2f} "
                       f"{'met' if got >= value else 'not met'}**."]
     lines += ["", "Training goals per episode (apples on), the mean over the episodes that ended in "
-                  "each tenth of the run:", "", *_window_table(args.runs, configs)]
-    if all(np.isfinite(curves.read_curve(run / "progress.csv").novel_cells).any() for run in args.runs):
+                  "each tenth of the run:", "", *_window_table(run_curves, configs)]
+    if all(np.isfinite(c.novel_cells).any() for c in run_curves):
         lines += ["", "Training steps into a cell new to the trip (what the novelty bonus pays), per "
-                      "episode, over the same tenths:", "", *_window_table(args.runs, configs, "novel_cells")]
+                      "episode, over the same tenths:", "", *_window_table(run_curves, configs, "novel_cells")]
     runs = " ".join(str(r) for r in args.runs)
     lines += ["", "Regenerate:", "", "```bash"]
     for run, cfg in zip(args.runs, configs):

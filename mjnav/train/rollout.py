@@ -159,14 +159,16 @@ class BatchedActor:
                     ro.walls[t, k] = events.wall
                     respawned[k] = events.respawn_position is not None
                     ro.ended[t, k] = ts.last()
-                ro.novel[t] = self.visits.add(self._positions(), respawned)
+                positions = self._positions()
+                ro.novel[t] = self.visits.add(positions, respawned)
                 self.running["reward"] += ro.rewards[t]
                 self.running["wall_steps"] += ro.walls[t]
                 self.running["novel_cells"] += ro.novel[t]
                 self.running["length"] += 1
-                if ro.ended[t].any():
+                if ro.ended[t].any():  # Restarted episodes begin at their new spawn.
                     self._end_episodes(ro, t, np.flatnonzero(ro.ended[t]))
-                self._loop_label = self.loop.add(self._positions(), respawned)
+                    positions = self._positions()
+                self._loop_label = self.loop.add(positions, respawned)
             self._record(ro, T)
         return ro
 
