@@ -5,6 +5,7 @@ and a short real training run."""
 import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -27,7 +28,7 @@ from mjnav.train import A3CConfig, CheckpointError, NonFiniteWeights, load_check
 from mjnav.train.checkpoint import _clone_state, restore_training_state
 from mjnav.train.learner import NonFiniteUpdate, apply_gradients, gae_returns, learn, update
 from mjnav.train.optim import SharedAdam, SharedRMSprop
-from mjnav.train.progress import PROGRESS_FIELDS
+from mjnav.train.progress import PROGRESS_FIELDS, format_duration, log_line
 from mjnav.train.rollout import BatchedActor
 from mjnav.train.supervisor import START_METHOD, usable_workers
 from mjnav.train.worker import FAULT_ENV, capture_rng, restore_rng, start_worker
@@ -650,7 +651,10 @@ def test_crash_restart_checkpoint_and_resume(tmp_path, monkeypatch, capfd):
     monkeypatch.setenv(FAULT_ENV, "0:2")
     s1 = train(config, run, show_progress=False)
     monkeypatch.delenv(FAULT_ENV)
-    err = capfd.readouterr().err
+    captured = capfd.readouterr()
+    err = captured.err
+    # Without a progress bar each log row prints a line with the run's total and the rate.
+    assert re.search(r"^step \d+/300 \(\d+%\) \| \d+ steps/s \|", captured.out, re.M), captured.out
     assert "worker 0 crashed" in err and "Traceback" in err and "injected fault" in err
     assert "restarting worker 0 (1/3)" in err
     assert s1["worker_restarts"] == 1 and s1["global_step"] >= 300
@@ -904,6 +908,21 @@ def test_new_runs_get_the_default_novelty_bonus(tmp_path):
     spec = TrainSpec(stage=STAGE, map_set="09x09-training", map_ids=(127,), steps=1000, seed=0, workers=1,
                      image_size=32, episode_steps=60, apple_prob=0.25, random_textures=False)
     assert spec.a3c_config().novelty_bonus == default
+
+
+def test_log_line_and_durations():
+    """The line a run without a progress bar prints: its place in the run, rate, ETA and means."""
+    assert [format_duration(s) for s in (0.4, 59, 61, 3569, 3599, 7530)] == \
+        ["0 s", "59 s", "1 min", "59 min", "1 h 00 min", "2 h 06 min"]
+    row = dict.fromkeys(PROGRESS_FIELDS, "")
+    row.update(step=500_000, steps_per_s=812.4, episode_reward=37.456, goals=3.25, loss_total=1.9,
+               loss_entropy=0.913)
+    assert log_line(row, 2_000_000, 1850.0) == ("step 500000/2000000 (25%) | 812 steps/s | eta 31 min | "
+                                                "episode reward 37.46 | goals 3.2 | loss 1.900 | entropy 0.91")
+    # No episode ended and no update in the interval; the last row has no ETA.
+    row.update(step=2_000_000, episode_reward="", goals="", loss_total="", loss_entropy="")
+    assert log_line(row, 2_000_000, 0.0) == ("step 2000000/2000000 (100%) | 812 steps/s | "
+                                             "episode reward - | goals - | loss - | entropy -")
 
 
 def test_is_checkpoint_path(tmp_path):

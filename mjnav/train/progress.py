@@ -20,6 +20,29 @@ PROGRESS_FIELDS = ("step", "wall_time", "steps_per_s", "updates", "episodes", "e
                    "grad_norm", "grad_clipped", "loop_positive", "rho", "worker_restarts")
 
 
+def format_duration(seconds: float) -> str:
+    """``seconds`` as ``"45 s"``, ``"12 min"`` or ``"2 h 05 min"`` (rounded to the unit shown)."""
+    seconds = max(0, round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    minutes = round(seconds / 60)
+    return f"{minutes} min" if minutes < 60 else f"{minutes // 60} h {minutes % 60:02d} min"
+
+
+def log_line(row: dict, total_steps: int, eta_s: float | None) -> str:
+    """The one-line summary of a progress.csv ``row`` that a run prints when it has no progress bar."""
+    step = row["step"]
+    fields = [f"step {step}/{total_steps} ({100 * step / total_steps:.0f}%)",
+              f"{row['steps_per_s']:.0f} steps/s"]
+    if eta_s is not None and step < total_steps:
+        fields.append(f"eta {format_duration(eta_s)}")
+    fields.append("episode reward " + ("-" if row["episode_reward"] == "" else f"{row['episode_reward']:.2f}"))
+    fields.append("goals " + ("-" if row["goals"] == "" else f"{row['goals']:.1f}"))
+    fields.append("loss " + ("-" if row["loss_total"] == "" else f"{row['loss_total']:.3f}"))
+    fields.append("entropy " + ("-" if row["loss_entropy"] == "" else f"{row['loss_entropy']:.2f}"))
+    return " | ".join(fields)
+
+
 class RunLog:
     """progress.csv, TensorBoard and the progress bar (or a line per interval off a terminal).
 
@@ -52,6 +75,7 @@ class RunLog:
         self.recent = deque(maxlen=20)
         self.wall_offset = wall_offset
         self.t0 = time.monotonic()
+        self.total_steps, self.start_step = total_steps, start_step
         self.last_time, self.last_step, self.bar_step = self.t0, start_step, start_step
         self._reset_interval()
 
@@ -121,11 +145,10 @@ class RunLog:
             tb.add_scalar("losses/grad_norm", row["grad_norm"], step)
         tb.flush()
         if not self.show_bar:
-            r = f"{row['episode_reward']:.2f}" if self.ep["reward"] else "-"
-            loss = f"{row['loss_total']:.3f}" if n else "-"
-            entropy = f"{row['loss_entropy']:.2f}" if n else "-"
-            print(f"step {step} | {sps:.0f} steps/s | episode reward {r} | loss {loss} | "
-                  f"entropy {entropy}", flush=True)
+            # The ETA from the mean rate since this process started (resumes included).
+            done = step - self.start_step
+            eta = (self.total_steps - step) * (now - self.t0) / done if done > 0 else None
+            print(log_line(row, self.total_steps, eta), flush=True)
         self.last_time, self.last_step = now, step
         self._reset_interval()
         return row
