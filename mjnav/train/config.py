@@ -117,9 +117,10 @@ class A3CConfig:
     # against 0 on the same seeds (benchmarks/results/learning/): map 127 at 1M, median of 3
     # 115.3 against 102.7, every seed higher (map127_stage1_novelty05.md); map 246 at 1M, 1.02 of
     # the oracle's goals against 0.73 (map246_stage1_novelty05_1M.md); map 169 at 2M, 155.7
-    # against 65.0 (map169_stage1_novelty05.md), and with lr 1.5e-3 a median of 2 189.2 against
-    # 77.1 (map169_stage1_lr15_novelty05.md); maps 336 and 445
-    # (goals 20-22 cells away) at 1M, 0.12 and 0.26 against 0.02 and 0.11.  The paper has none (0).
+    # against 65.0 on the same seed (a second seed 122.7: map169_stage1_defaults.md), and with
+    # lr 1.5e-3 a median of 2 189.2 against 77.1 (map169_stage1_lr15_novelty05.md); maps 336
+    # and 445 (goals 20-22 cells away) at 1M, 0.12 and 0.26 against 0.02 and 0.11.  The paper has
+    # none (0).
     novelty_bonus: float = 0.5
     # "linear": the bonus falls to 0 at total_steps, so a run ends on the task's own reward.
     novelty_schedule: str = "linear"
