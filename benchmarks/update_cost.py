@@ -16,6 +16,10 @@ beside ``env``: one environment step (render, physics, task) of the same task (t
 map 127 at 84x84) alone.  The network's parts run on a rollout of recorded frames, so no environment competes for the cache.
 ``bound`` = env / (env + act + learn + backward + adam) is the ratio to env-only that a worker
 could reach if nothing else cost time; benchmarks/train_speed.py measures the real one.
+``act beside env`` times the same acting forwards as a worker runs them, each after its K
+environments have rendered their observations (``Task.get_observation``), less the renders
+alone: what acting adds to a worker's step once the renderer has had the caches.
+``bound beside env`` puts that figure in place of ``act``.
 ``MFLOP`` is the network's arithmetic per agent step (acting forward, learner forward and
 backward; ``torch.utils.flop_counter`` for convolutions and linear layers, the fused ``nn.LSTM``
 counted by hand), ``GFLOP/s`` the rate the network ran at, and ``for 0.70`` the rate it would
@@ -56,6 +60,26 @@ def _act(model: NavA3C, ro) -> None:
             _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
 
 
+def _act_beside_renders(model: NavA3C, ro, envs) -> tuple[float, float]:
+    """Seconds of the T acting forwards of ``ro``, each after the K renders of ``envs``'
+    observations, and seconds of the same renders alone: ``(renders and acting, renders)``."""
+    def renders():
+        for env in envs:
+            env.task.get_observation(env.physics)
+
+    t0 = time.perf_counter()
+    for _ in range(ro.actions.shape[0]):
+        renders()
+    alone = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        state = ro.state0
+        for t in range(ro.actions.shape[0]):
+            renders()
+            _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
+    return time.perf_counter() - t0, alone
+
+
 def _lstm_forward_flops(model: NavA3C, samples: int) -> int:
     """Forward FLOPs of the two ``nn.LSTM`` layers over ``samples`` steps: 2 x 4h x (in + h) each.
 
@@ -86,15 +110,15 @@ def _parts_ms(K: int, G: int, T: int, updates: int, bf16: bool) -> tuple[dict[st
     model = NavA3C(config.net)
     actor = BatchedActor(envs, model, np.random.default_rng(0))
     ro = actor.collect(T)  # Real frames, depth and labels for the learner.
-    for env in envs:
-        env.close()
     optimizer = SharedAdam(model.parameters(), lr=config.lr)
-    times = {"act": 0.0, "learn": 0.0, "backward": 0.0, "adam": 0.0}
+    times = {"act": 0.0, "learn": 0.0, "backward": 0.0, "adam": 0.0, "act beside env": 0.0}
     for i in range(updates + 2):  # The first two warm up.
         t0 = time.perf_counter()
         _act(model, ro)
         t1 = time.perf_counter()
-        spent = {"act": t1 - t0, "learn": 0.0, "backward": 0.0, "adam": 0.0}
+        both, renders = _act_beside_renders(model, ro, envs)
+        spent = {"act": t1 - t0, "learn": 0.0, "backward": 0.0, "adam": 0.0,
+                 "act beside env": both - renders}
         for part in ro.split(G):
             t1 = time.perf_counter()
             model.zero_grad(set_to_none=True)
@@ -110,6 +134,8 @@ def _parts_ms(K: int, G: int, T: int, updates: int, bf16: bool) -> tuple[dict[st
         if i >= 2:
             for name, dt in spent.items():
                 times[name] += dt
+    for env in envs:
+        env.close()
     return ({name: 1e3 * total / (updates * T * K) for name, total in times.items()},
             _flops_per_step(model, ro, config))
 
@@ -131,15 +157,18 @@ def main() -> None:
           f"CPU capability {torch.backends.cpu.get_cpu_capability()})\n")
     print(f"rollout T = {args.rollout}")
     print("K/G   precision  act ms  learn ms  backward ms  adam ms  network ms  bound env/(env+network)"
-          "  MFLOP  GFLOP/s  for 0.70")
+          "  MFLOP  GFLOP/s  for 0.70  act beside env ms  bound beside env")
     budget_ms = env * (1 / 0.70 - 1)  # Network time per agent step that leaves a ratio of 0.70.
     for text in args.envs:
         for bf16 in ([False, True] if args.bf16 else [False]):
             p, flops = _parts_ms(*k_and_groups(text), args.rollout, args.updates, bf16)
+            beside = p.pop("act beside env")
             net = sum(p.values())
+            net_beside = net - p["act"] + beside
             print(f"{text:<5} {'bf16' if bf16 else 'fp32':<10} {p['act']:6.3f}  {p['learn']:8.3f}  "
                   f"{p['backward']:11.3f}  {p['adam']:7.3f}  {net:10.3f}  {env / (env + net):23.2f}"
-                  f"  {flops / 1e6:5.1f}  {flops / 1e6 / net:7.1f}  {flops / 1e6 / budget_ms:8.1f}")
+                  f"  {flops / 1e6:5.1f}  {flops / 1e6 / net:7.1f}  {flops / 1e6 / budget_ms:8.1f}"
+                  f"  {beside:17.3f}  {env / (env + net_beside):16.2f}")
 
 
 if __name__ == "__main__":
