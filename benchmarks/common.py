@@ -1,4 +1,5 @@
-"""Helpers shared by the benchmark scripts: fresh-process parts, peak memory, pass marks."""
+"""Helpers shared by the benchmark scripts: fresh-process parts, peak memory, pass marks, and
+how far a map's goal lies from its spawn."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import sys
 import time
 
 import numpy as np
+
+from mjnav.world import maps
 
 
 def peak_rss_mb() -> float:
@@ -57,3 +60,9 @@ def envs_and_groups(text: str) -> str:
     if k < 1 or g < 1 or k % g:
         raise argparse.ArgumentTypeError(f"{text!r}: K and G must be positive and G must divide K")
     return text
+
+
+def goal_distance(map_set: str, map_id: int) -> int:
+    """Cells on the shortest path from any of the map's spawn cells to its nearest goal cell."""
+    maze = maps.load(map_set, map_id)
+    return min(maze.shortest_path_length(s, g) for s in maze.spawn_cells for g in maze.goal_cells)

@@ -14,13 +14,9 @@ import argparse
 
 import numpy as np
 
+from common import goal_distance
+
 from mjnav.world import maps
-
-
-def goal_distance(map_set: str, map_id: int) -> int:
-    """Cells on the shortest path from any of the map's spawn cells to its nearest goal cell."""
-    maze = maps.load(map_set, map_id)
-    return min(maze.shortest_path_length(s, g) for s in maze.spawn_cells for g in maze.goal_cells)
 
 
 def main() -> None:

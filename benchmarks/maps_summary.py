@@ -1,0 +1,143 @@
+"""Learning evidence across maps: goals as a fraction of the oracle's against how far the goal lies.
+
+    python benchmarks/maps_summary.py map127_stage1_novelty05 map742_stage1_defaults_1M ... \\
+        --name stage1_defaults_by_map [--title "..."]
+
+Reads the evaluation tables that ``benchmarks/learning_curve.py`` wrote under
+``benchmarks/results/learning/`` (``NAME.md``, one per map and setting), takes each seed's
+``goals / oracle`` and agent steps, and sets them beside the map's shortest spawn-to-goal path in
+cells (:func:`common.goal_distance`).  Writes ``OUT.md`` (one row per map and budget, tables of
+the same ones merged: map, path cells, steps, each seed's ratio and their median) and ``OUT.png`` (the ratios against the path length,
+one point per seed, the median marked, each labelled with its map) into the same folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import statistics
+from pathlib import Path
+
+from common import goal_distance
+
+from mjnav.world import maps
+
+OUT = Path(__file__).parent / "results" / "learning"
+# learning_curve.py's title line: "# NAME: stage S (TASK), map ID of MAP_SET".
+_TITLE = re.compile(r"^# (?P<name>\S+): stage (?P<stage>\d) \((?P<task>\w+)\), "
+                    r"map (?P<map_id>\d+) of (?P<map_set>\S+)$")
+# A trained agent's row of its table: "| NavA3C+D1D2L seed S | STEPS | REWARD ± SD | GOALS | RATIO | ...".
+_AGENT_ROW = re.compile(r"^\| NavA3C\+D1D2L seed (?P<seed>\d+) \| (?P<steps>\d+) \| (?P<reward>-?[\d.]+) ± "
+                        r"[\d.]+ \| (?P<goals>[\d.]+) \| (?P<ratio>[\d.]+) \|")
+
+
+def read_table(name: str) -> dict:
+    """One evaluation table's map, stage and per-seed figures; ValueError naming the file if it
+    is not a learning_curve.py table."""
+    path = OUT / f"{name}.md"
+    if not path.is_file():
+        known = sorted(p.stem for p in OUT.glob("*.md"))
+        raise ValueError(f"no table {path}; the tables under {OUT} are: {', '.join(known)}")
+    lines = path.read_text().splitlines()
+    title = _TITLE.match(lines[0]) if lines else None
+    seeds = [m.groupdict() for m in map(_AGENT_ROW.match, lines) if m]
+    if title is None or not seeds:
+        raise ValueError(f"{path} is not a table written by benchmarks/learning_curve.py "
+                         "(no title line naming the map, or no 'NavA3C+D1D2L seed' rows)")
+    return {"name": name, **title.groupdict(),
+            "seeds": [{"seed": int(s["seed"]), "steps": int(s["steps"]), "reward": float(s["reward"]),
+                       "goals": float(s["goals"]), "ratio": float(s["ratio"])} for s in seeds]}
+
+
+def summary_rows(names: list[str]) -> list[dict]:
+    """One row per map, stage and budget (tables of the same ones, e.g. one per seed, are merged):
+    the seeds' figures, the tables' names, the map's spawn-to-goal path length and the median
+    ratio over seeds."""
+    groups: dict[tuple, dict] = {}
+    for name in names:
+        t = read_table(name)
+        budget = round(max(s["steps"] for s in t["seeds"]) / 1e5)  # To 0.1M.
+        key = (t["map_set"], int(t["map_id"]), t["task"], budget)
+        row = groups.setdefault(key, {**t, "names": [], "seeds": [], "steps": budget * 100_000})
+        row["names"].append(name)
+        row["seeds"] += t["seeds"]
+    rows = [{**r, "path_cells": goal_distance(r["map_set"], int(r["map_id"])),
+             "open_cells": len(maps.load(r["map_set"], int(r["map_id"])).open_cells),
+             "median_ratio": statistics.median(s["ratio"] for s in r["seeds"])} for r in groups.values()]
+    return sorted(rows, key=lambda r: (r["path_cells"], int(r["map_id"]), r["steps"]))
+
+
+def _markdown(rows: list[dict], out: str, title: str, command: str) -> str:
+    lines = [f"# {out}: {title}", "",
+             "Each row is one evaluation table under `benchmarks/results/learning/` (20 episodes, apples "
+             "off, sampled actions, the oracle on the same episode seeds); `path` is the map's shortest "
+             "spawn-to-goal path in cells, `open cells` the cells not walls; the medians are of the tables' "
+             "two-decimal ratios.", "", f"![goals against path length]({out}.png)", "",
+             "| map | path cells | open cells | steps | goals / oracle, each seed | median | reward, each seed "
+             "| tables |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        per_seed = ", ".join(f"{s['ratio']:.2f}" for s in r["seeds"])
+        rewards = ", ".join(f"{s['reward']:.1f}" for s in r["seeds"])
+        lines.append(f"| {r['map_id']} | {r['path_cells']} | {r['open_cells']} | {r['steps'] / 1e6:.1f}M | {per_seed} | "
+                     f"{r['median_ratio']:.2f} | {rewards} | "
+                     + ", ".join(f"[{n}]({n}.md)" for n in r["names"]) + " |")
+    lines += ["", "Regenerate:", "", "```bash", command, "```", ""]
+    return "\n".join(lines)
+
+
+def _plot(rows: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    budgets = sorted({round(r["steps"] / 1e6) for r in rows})
+    for budget, colour in zip(budgets, ("tab:blue", "tab:orange", "tab:green", "tab:red")):
+        chosen = [r for r in rows if round(r["steps"] / 1e6) == budget]
+        xs = [r["path_cells"] for r in chosen for _ in r["seeds"]]
+        ys = [s["ratio"] for r in chosen for s in r["seeds"]]
+        ax.scatter(xs, ys, color=colour, alpha=0.5, label=f"{budget}M steps, each seed")
+        ax.scatter([r["path_cells"] for r in chosen], [r["median_ratio"] for r in chosen],
+                   color=colour, marker="_", s=400, linewidths=2)
+        for r in chosen:
+            ax.annotate(f"map {r['map_id']}", (r["path_cells"], r["median_ratio"]),
+                        textcoords="offset points", xytext=(6, 4), fontsize=8)
+    ax.axhline(1.0, color="grey", lw=0.8, ls="--", label="the oracle's goals")
+    ax.set_xlabel("shortest spawn-to-goal path (cells)")
+    ax.set_ylabel("goals / oracle's goals (median: bar)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def main() -> None:
+    """Reads the named tables and writes the summary table and figure."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("tables", nargs="+", help="names of tables under benchmarks/results/learning/")
+    parser.add_argument("--name", required=True, help="the summary's file name (without .md/.png)")
+    parser.add_argument("--title", default="NavA3C+D1D2L, stage 1, by map")
+    args = parser.parse_args()
+    try:
+        rows = summary_rows(args.tables)
+    except ValueError as exc:
+        parser.error(str(exc))
+    command = ("python benchmarks/maps_summary.py " + " ".join(args.tables) + f" --name {args.name}"
+               + (f' --title "{args.title}"' if args.title != parser.get_default("title") else ""))
+    md = OUT / f"{args.name}.md"
+    tmp = md.with_suffix(".md.tmp")
+    tmp.write_text(_markdown(rows, args.name, args.title, command))
+    tmp.replace(md)
+    _plot(rows, OUT / f"{args.name}.png", args.title)
+    for r in rows:
+        print(f"map {r['map_id']:>4}  path {r['path_cells']:>2} cells  {r['steps'] / 1e6:.1f}M  "
+              f"goals / oracle {r['median_ratio']:.2f}")
+    print(f"wrote {md} and {md.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()
