@@ -323,7 +323,7 @@ def test_learner_trial_trains_evaluates_and_resumes(tmp_path):
     log_text = (root / "trials" / learner.id / "log.txt").read_text()
     k = A3CConfig().envs_per_worker
     assert f"1 workers x {k} environments" in log_text              # the trainer's own log lines
-    assert max(int(n) for n in re.findall(r"^step (\d+) \|", log_text, re.M)) >= 200
+    assert max(int(n) for n in re.findall(r"^step (\d+)/\d+ ", log_text, re.M)) >= 200
 
     # Lose the result and the evaluation: the rerun evaluates again but does not retrain.
     stamp = os.stat(ckpt).st_mtime_ns
