@@ -92,12 +92,12 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    budgets = sorted({round(r["steps"] / 1e6) for r in rows})
+    budgets = sorted({r["steps"] for r in rows})  # summary_rows rounds them to 0.1M.
     for budget, colour in zip(budgets, ("tab:blue", "tab:orange", "tab:green", "tab:red")):
-        chosen = [r for r in rows if round(r["steps"] / 1e6) == budget]
+        chosen = [r for r in rows if r["steps"] == budget]
         xs = [r["path_cells"] for r in chosen for _ in r["seeds"]]
         ys = [s["ratio"] for r in chosen for s in r["seeds"]]
-        ax.scatter(xs, ys, color=colour, alpha=0.5, label=f"{budget}M steps, each seed")
+        ax.scatter(xs, ys, color=colour, alpha=0.5, label=f"{budget / 1e6:g}M steps, each seed")
         ax.scatter([r["path_cells"] for r in chosen], [r["median_ratio"] for r in chosen],
                    color=colour, marker="_", s=400, linewidths=2)
         for r in chosen:

@@ -52,32 +52,31 @@ def _env_ms(seconds: float) -> float:
     return 1e3 * elapsed / n
 
 
-def _act(model: NavA3C, ro) -> None:
-    """The T batched acting forwards of rollout ``ro``, from its first state, as a worker acts."""
+def _renders(envs) -> None:
+    """Renders every environment's observation once, as a worker's step does."""
+    for env in envs:
+        env.task.get_observation(env.physics)
+
+
+def _act(model: NavA3C, ro, envs=()) -> None:
+    """The T batched acting forwards of rollout ``ro``, from its first state, as a worker acts;
+    with ``envs``, each forward right after their renders (:func:`_renders`)."""
     with torch.no_grad():
         state = ro.state0
         for t in range(ro.actions.shape[0]):
+            _renders(envs)
             _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
 
 
-def _act_beside_renders(model: NavA3C, ro, envs) -> tuple[float, float]:
-    """Seconds of the T acting forwards of ``ro``, each after the K renders of ``envs``'
-    observations, and seconds of the same renders alone: ``(renders and acting, renders)``."""
-    def renders():
-        for env in envs:
-            env.task.get_observation(env.physics)
-
+def _act_beside_renders(model: NavA3C, ro, envs) -> float:
+    """Seconds that the T acting forwards of ``ro`` add to the K renders of ``envs`` before each:
+    the renders and forwards together, less the same renders alone."""
     t0 = time.perf_counter()
     for _ in range(ro.actions.shape[0]):
-        renders()
-    alone = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    with torch.no_grad():
-        state = ro.state0
-        for t in range(ro.actions.shape[0]):
-            renders()
-            _, _, state = policy_step(model, ro.rgb[t], ro.prev_action[t], ro.prev_reward[t], state)
-    return time.perf_counter() - t0, alone
+        _renders(envs)
+    t1 = time.perf_counter()
+    _act(model, ro, envs)
+    return (time.perf_counter() - t1) - (t1 - t0)
 
 
 def _lstm_forward_flops(model: NavA3C, samples: int) -> int:
@@ -116,9 +115,8 @@ def _parts_ms(K: int, G: int, T: int, updates: int, bf16: bool) -> tuple[dict[st
         t0 = time.perf_counter()
         _act(model, ro)
         t1 = time.perf_counter()
-        both, renders = _act_beside_renders(model, ro, envs)
         spent = {"act": t1 - t0, "learn": 0.0, "backward": 0.0, "adam": 0.0,
-                 "act beside env": both - renders}
+                 "act beside env": _act_beside_renders(model, ro, envs)}
         for part in ro.split(G):
             t1 = time.perf_counter()
             model.zero_grad(set_to_none=True)
