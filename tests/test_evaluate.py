@@ -212,8 +212,11 @@ def _pool_workers():
     """Pids of this process's children that run multiprocessing's spawn_main (pool workers)."""
     pids = []
     for tid in os.listdir(f"/proc/{os.getpid()}/task"):
-        with open(f"/proc/{os.getpid()}/task/{tid}/children") as f:
-            pids += [int(p) for p in f.read().split()]
+        try:                                    # a thread can end between listing and reading
+            with open(f"/proc/{os.getpid()}/task/{tid}/children") as f:
+                pids += [int(p) for p in f.read().split()]
+        except FileNotFoundError:
+            pass
     workers = []
     for pid in pids:
         try:

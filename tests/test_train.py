@@ -762,6 +762,16 @@ def _children(pid: int) -> list[int]:
     return [int(p) for p in out.split()]
 
 
+def _cmdline(pid: int) -> str:
+    """A process's command line with spaces between its arguments; "" once it has exited (a
+    short-lived child, such as a shell the imports run, can end between listing and reading)."""
+    try:
+        with open(f"/proc/{pid}/cmdline") as f:
+            return f.read().replace("\0", " ")
+    except (FileNotFoundError, ProcessLookupError):
+        return ""
+
+
 def _alive(pid: int) -> bool:
     try:
         with open(f"/proc/{pid}/stat") as f:
@@ -785,8 +795,7 @@ def test_workers_exit_within_seconds_after_kill_9_of_the_trainer(tmp_path):
     """kill -9 of `mjnav train` leaves no worker behind (they would hold ~460 MB each)."""
     proc, _ = _start_cli_training(tmp_path, "--workers", "2")
     workers = [p for p in _children(proc.pid)
-               if "multiprocessing" in open(f"/proc/{p}/cmdline").read().replace("\0", " ")
-               and "resource_tracker" not in open(f"/proc/{p}/cmdline").read()]
+               if "multiprocessing" in _cmdline(p) and "resource_tracker" not in _cmdline(p)]
     assert len(workers) >= 2, workers
     proc.kill()
     proc.communicate()
@@ -803,8 +812,7 @@ def test_workers_exit_when_the_trainer_dies_while_they_start(tmp_path):
                              "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline, workers = time.monotonic() + 60, []
     while time.monotonic() < deadline and len(workers) < 2:
-        workers = [p for p in _children(proc.pid)
-                   if "spawn_main" in open(f"/proc/{p}/cmdline").read()]
+        workers = [p for p in _children(proc.pid) if "spawn_main" in _cmdline(p)]
         time.sleep(0.05)
     proc.kill()
     proc.communicate()
