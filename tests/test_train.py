@@ -795,7 +795,7 @@ def test_workers_exit_within_seconds_after_kill_9_of_the_trainer(tmp_path):
     """kill -9 of `mjnav train` leaves no worker behind (they would hold ~460 MB each)."""
     proc, _ = _start_cli_training(tmp_path, "--workers", "2")
     workers = [p for p in _children(proc.pid)
-               if "multiprocessing" in _cmdline(p) and "resource_tracker" not in _cmdline(p)]
+               if "multiprocessing" in (cmd := _cmdline(p)) and "resource_tracker" not in cmd]
     assert len(workers) >= 2, workers
     proc.kill()
     proc.communicate()
