@@ -20,6 +20,7 @@ from mjnav.evaluate import (CONFIG_FILE, EPISODES_FILE, POOL_RESTARTS, SNAPSHOT_
                             SUMMARY_COLUMNS, SUMMARY_FILE, evaluate, read_records,
                             summarize_records)
 from mjnav.files import DirectoryLocked, file_sha256
+from procfs import children, cmdline
 
 STATIC = "static_goal_static_spawn_static_map"
 RANDOM_GOAL = "random_goal_random_spawn_static_map"
@@ -210,22 +211,7 @@ def test_killed_run_resumes_without_duplicates(tmp_path):
 # ---- lost workers ----
 def _pool_workers():
     """Pids of this process's children that run multiprocessing's spawn_main (pool workers)."""
-    pids = []
-    for tid in os.listdir(f"/proc/{os.getpid()}/task"):
-        try:                                    # a thread can end between listing and reading
-            with open(f"/proc/{os.getpid()}/task/{tid}/children") as f:
-                pids += [int(p) for p in f.read().split()]
-        except FileNotFoundError:
-            pass
-    workers = []
-    for pid in pids:
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as f:
-                if b"spawn_main" in f.read():
-                    workers.append(pid)
-        except FileNotFoundError:
-            pass
-    return workers
+    return [pid for pid in children(os.getpid()) if "spawn_main" in cmdline(pid)]
 
 
 LOST_WORKER = dict(agent="random", task=RANDOM_GOAL, map_set="09x09-training", map_ids=[127, 169],

@@ -32,6 +32,7 @@ import pytest
 
 from mjnav import experiments
 from mjnav.backends import LocalBackend
+from procfs import alive
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 SB3_SECTION = "### With Stable-Baselines3, Shimmy and gymnasium wrappers"
@@ -242,12 +243,10 @@ def processes_with_env(entry: str) -> list[int]:
             with open(f"/proc/{name}/environ", "rb") as f:
                 if wanted not in f.read().split(b"\0"):
                     continue
-            with open(f"/proc/{name}/stat") as f:  # Field 3, after the ")" of the name: state.
-                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
-                    continue
         except OSError:  # Gone, or not ours to read.
             continue
-        found.append(int(name))
+        if alive(int(name)):
+            found.append(int(name))
     return found
 
 

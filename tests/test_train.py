@@ -32,6 +32,7 @@ from mjnav.train.progress import PROGRESS_FIELDS, format_duration, log_line
 from mjnav.train.rollout import BatchedActor
 from mjnav.train.supervisor import START_METHOD, usable_workers
 from mjnav.train.worker import FAULT_ENV, capture_rng, restore_rng, start_worker
+from procfs import alive, children, cmdline
 
 torch.set_num_threads(1)
 
@@ -757,35 +758,12 @@ def test_ctrl_c_or_sigterm_saves_a_checkpoint_and_exits(tmp_path, signum):
     assert ckpt.global_step > 0 and ckpt.config.total_steps == 10**6
 
 
-def _children(pid: int) -> list[int]:
-    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
-    return [int(p) for p in out.split()]
-
-
-def _cmdline(pid: int) -> str:
-    """A process's command line with spaces between its arguments; "" once it has exited (a
-    short-lived child, such as a shell the imports run, can end between listing and reading)."""
-    try:
-        with open(f"/proc/{pid}/cmdline") as f:
-            return f.read().replace("\0", " ")
-    except (FileNotFoundError, ProcessLookupError):
-        return ""
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
 def _survivors(pids: list[int], seconds: float) -> list[int]:
     """The processes of ``pids`` still alive after waiting up to ``seconds``; they are then killed."""
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+    while time.monotonic() < deadline and any(alive(p) for p in pids):
         time.sleep(0.2)
-    left = [p for p in pids if _alive(p)]
+    left = [p for p in pids if alive(p)]
     for p in left:
         os.kill(p, signal.SIGKILL)
     return left
@@ -794,8 +772,8 @@ def _survivors(pids: list[int], seconds: float) -> list[int]:
 def test_workers_exit_within_seconds_after_kill_9_of_the_trainer(tmp_path):
     """kill -9 of `mjnav train` leaves no worker behind (they would hold ~460 MB each)."""
     proc, _ = _start_cli_training(tmp_path, "--workers", "2")
-    workers = [p for p in _children(proc.pid)
-               if "multiprocessing" in (cmd := _cmdline(p)) and "resource_tracker" not in cmd]
+    workers = [p for p in children(proc.pid)
+               if "multiprocessing" in (cmd := cmdline(p)) and "resource_tracker" not in cmd]
     assert len(workers) >= 2, workers
     proc.kill()
     proc.communicate()
@@ -812,7 +790,7 @@ def test_workers_exit_when_the_trainer_dies_while_they_start(tmp_path):
                              "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline, workers = time.monotonic() + 60, []
     while time.monotonic() < deadline and len(workers) < 2:
-        workers = [p for p in _children(proc.pid) if "spawn_main" in _cmdline(p)]
+        workers = [p for p in children(proc.pid) if "spawn_main" in cmdline(p)]
         time.sleep(0.05)
     proc.kill()
     proc.communicate()
