@@ -2,13 +2,17 @@
 
     python benchmarks/maps_summary.py map127_stage1_novelty05 map742_stage1_defaults_1M ... \\
         --name stage1_defaults_by_map [--title "..."]
+    python benchmarks/maps_summary.py --setting "bonus fading" map127_stage1_novelty05 ... \\
+        --setting "bonus constant" map127_stage1_novconst ... --name stage1_novelty_schedule_by_map
 
 Reads the evaluation tables that ``benchmarks/learning_curve.py`` wrote under
 ``benchmarks/results/learning/`` (``NAME.md``, one per map and setting), takes each seed's
 ``goals / oracle`` and agent steps, and sets them beside the map's shortest spawn-to-goal path in
 cells (:func:`common.goal_distance`).  Writes ``OUT.md`` (one row per map and budget, tables of
 the same ones merged: map, path cells, steps, each seed's ratio and their median) and ``OUT.png`` (the ratios against the path length,
-one point per seed, the median marked, each labelled with its map) into the same folder.
+one point per seed, the median marked, each labelled with its map) into the same folder.  With
+``--setting LABEL TABLE ...`` given more than once, each setting is its own series, so two
+settings' runs on the same maps stand side by side.
 """
 
 from __future__ import annotations
@@ -49,16 +53,17 @@ def read_table(name: str) -> dict:
                        "goals": float(s["goals"]), "ratio": float(s["ratio"])} for s in seeds]}
 
 
-def summary_rows(names: list[str]) -> list[dict]:
+def summary_rows(names: list[str], setting: str = "") -> list[dict]:
     """One row per map, stage and budget (tables of the same ones, e.g. one per seed, are merged):
     the seeds' figures, the tables' names, the map's spawn-to-goal path length and the median
-    ratio over seeds."""
+    ratio over seeds; ``setting`` labels every row (what the tables' runs were trained with)."""
     groups: dict[tuple, dict] = {}
     for name in names:
         t = read_table(name)
         budget = round(max(s["steps"] for s in t["seeds"]) / 1e5)  # To 0.1M.
         key = (t["map_set"], int(t["map_id"]), t["task"], budget)
-        row = groups.setdefault(key, {**t, "names": [], "seeds": [], "steps": budget * 100_000})
+        row = groups.setdefault(key, {**t, "names": [], "seeds": [], "steps": budget * 100_000,
+                                      "setting": setting})
         row["names"].append(name)
         row["seeds"] += t["seeds"]
     rows = [{**r, "path_cells": goal_distance(r["map_set"], int(r["map_id"])),
@@ -68,18 +73,21 @@ def summary_rows(names: list[str]) -> list[dict]:
 
 
 def _markdown(rows: list[dict], out: str, title: str, command: str) -> str:
+    labelled = any(r["setting"] for r in rows)  # A column for the settings, where they are named.
     lines = [f"# {out}: {title}", "",
              "Each row is one evaluation table under `benchmarks/results/learning/` (20 episodes, apples "
              "off, sampled actions, the oracle on the same episode seeds); `path` is the map's shortest "
              "spawn-to-goal path in cells, `open cells` the cells not walls; the medians are of the tables' "
              "two-decimal ratios.", "", f"![goals against path length]({out}.png)", "",
-             "| map | path cells | open cells | steps | goals / oracle, each seed | median | reward, each seed "
-             "| tables |", "|---|---|---|---|---|---|---|---|"]
+             "| map | path cells | open cells |" + (" setting |" if labelled else "")
+             + " steps | goals / oracle, each seed | median | reward, each seed | tables |",
+             "|---" * (8 + labelled) + "|"]
     for r in rows:
         per_seed = ", ".join(f"{s['ratio']:.2f}" for s in r["seeds"])
         rewards = ", ".join(f"{s['reward']:.1f}" for s in r["seeds"])
-        lines.append(f"| {r['map_id']} | {r['path_cells']} | {r['open_cells']} | {r['steps'] / 1e6:.1f}M | {per_seed} | "
-                     f"{r['median_ratio']:.2f} | {rewards} | "
+        lines.append(f"| {r['map_id']} | {r['path_cells']} | {r['open_cells']} | "
+                     + (f"{r['setting']} | " if labelled else "")
+                     + f"{r['steps'] / 1e6:.1f}M | {per_seed} | {r['median_ratio']:.2f} | {rewards} | "
                      + ", ".join(f"[{n}]({n}.md)" for n in r["names"]) + " |")
     lines += ["", "Regenerate:", "", "```bash", command, "```", ""]
     return "\n".join(lines)
@@ -92,22 +100,29 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    budgets = sorted({r["steps"] for r in rows})  # summary_rows rounds them to 0.1M.
-    for budget, colour in zip(budgets, ("tab:blue", "tab:orange", "tab:green", "tab:red")):
-        chosen = [r for r in rows if r["steps"] == budget]
-        xs = [r["path_cells"] for r in chosen for _ in r["seeds"]]
+    # One series per setting and budget (summary_rows rounds budgets to 0.1M), side by side.
+    series = sorted({(r["setting"], r["steps"]) for r in rows}, key=lambda k: (k[1], k[0]))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (setting, budget) in enumerate(series):
+        chosen = [r for r in rows if (r["setting"], r["steps"]) == (setting, budget)]
+        shift = 0.25 * (i - (len(series) - 1) / 2)  # In cells, so series on one map do not overlap.
+        xs = [r["path_cells"] + shift for r in chosen for _ in r["seeds"]]
         ys = [s["ratio"] for r in chosen for s in r["seeds"]]
-        ax.scatter(xs, ys, color=colour, alpha=0.5, label=f"{budget / 1e6:g}M steps, each seed")
-        ax.scatter([r["path_cells"] for r in chosen], [r["median_ratio"] for r in chosen],
-                   color=colour, marker="_", s=400, linewidths=2)
-        for r in chosen:
-            ax.annotate(f"map {r['map_id']}", (r["path_cells"], r["median_ratio"]),
-                        textcoords="offset points", xytext=(6, 4), fontsize=8)
+        label = ", ".join(filter(None, (setting, f"{budget / 1e6:g}M steps", "each seed")))
+        colour = colours[i % len(colours)]
+        ax.scatter(xs, ys, color=colour, alpha=0.5, label=label)
+        ax.scatter([r["path_cells"] + shift for r in chosen], [r["median_ratio"] for r in chosen],
+                   color=colour, marker="_", s=300, linewidths=2)
+        if i == 0:  # Each map labelled once.
+            for r in chosen:
+                ax.annotate(f"map {r['map_id']}", (r["path_cells"], r["median_ratio"]),
+                            textcoords="offset points", xytext=(6, 4), fontsize=8)
     ax.axhline(1.0, color="grey", lw=0.8, ls="--", label="the oracle's goals")
     ax.set_xlabel("shortest spawn-to-goal path (cells)")
     ax.set_ylabel("goals / oracle's goals (median: bar)")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8, loc="upper right")
+    ax.set_ylim(-0.02, max(1.3, max(s["ratio"] for r in rows for s in r["seeds"]) + 0.1))
+    ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
@@ -118,24 +133,37 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
 def main() -> None:
     """Reads the named tables and writes the summary table and figure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("tables", nargs="+", help="names of tables under benchmarks/results/learning/")
+    parser.add_argument("tables", nargs="*", help="names of tables under benchmarks/results/learning/")
+    parser.add_argument("--setting", nargs="+", action="append", default=[], metavar=("LABEL", "TABLE"),
+                        help="a labelled series: LABEL then its tables' names; give it once per setting")
     parser.add_argument("--name", required=True, help="the summary's file name (without .md/.png)")
     parser.add_argument("--title", default="NavA3C+D1D2L, stage 1, by map")
     args = parser.parse_args()
+    if any(len(group) < 2 for group in args.setting):
+        parser.error(f"--setting takes a label and at least one table, got {args.setting}")
+    if not args.tables and not args.setting:
+        parser.error("name at least one table (or --setting LABEL TABLE ...)")
     try:
-        rows = summary_rows(args.tables)
+        rows = summary_rows(args.tables) if args.tables else []
+        for label, *tables in args.setting:
+            rows += summary_rows(tables, setting=label)
     except ValueError as exc:
         parser.error(str(exc))
-    command = ("python benchmarks/maps_summary.py " + " ".join(args.tables) + f" --name {args.name}"
-               + (f' --title "{args.title}"' if args.title != parser.get_default("title") else ""))
+    rows.sort(key=lambda r: (r["path_cells"], int(r["map_id"]), r["steps"], r["setting"]))
+    words = ["python benchmarks/maps_summary.py", *args.tables]
+    words += [f'--setting "{label}" ' + " ".join(tables) for label, *tables in args.setting]
+    words.append(f"--name {args.name}")
+    if args.title != parser.get_default("title"):
+        words.append(f'--title "{args.title}"')
+    command = " ".join(words)
     md = OUT / f"{args.name}.md"
     tmp = md.with_suffix(".md.tmp")
     tmp.write_text(_markdown(rows, args.name, args.title, command))
     tmp.replace(md)
     _plot(rows, OUT / f"{args.name}.png", args.title)
     for r in rows:
-        print(f"map {r['map_id']:>4}  path {r['path_cells']:>2} cells  {r['steps'] / 1e6:.1f}M  "
-              f"goals / oracle {r['median_ratio']:.2f}")
+        print(f"map {r['map_id']:>4}  path {r['path_cells']:>2} cells  {r['setting'] or '-':<16}  "
+              f"{r['steps'] / 1e6:.1f}M  goals / oracle {r['median_ratio']:.2f}")
     print(f"wrote {md} and {md.with_suffix('.png')}")
 
 
