@@ -55,7 +55,7 @@ def _latency_ci(records: list[dict], seed: int = 0) -> tuple[float, float, float
 
 # Settings the train command above spells out, or that do not change what is learned.
 _SPELLED_OUT = {"task", "net", "total_steps", "workers", "envs_per_worker", "update_groups", "rollout",
-                "lr_schedule", "novelty_bonus", "seed", "eval_episodes", "eval_greedy", "log_interval_s",
+                "lr_schedule", "novelty_bonus", "novelty_schedule", "seed", "eval_episodes", "eval_greedy", "log_interval_s",
                 "checkpoint_interval_s", "stall_timeout_s", "max_worker_restarts"}
 
 
@@ -229,7 +229,8 @@ def main() -> None:
                      f"--workers {cfg.workers} --envs-per-worker {cfg.envs_per_worker} "
                      f"--update-groups {cfg.update_groups} "
                      f"--rollout {cfg.rollout} --lr-schedule {cfg.lr_schedule} "
-                     f"--novelty-bonus {cfg.novelty_bonus:g} --seed {cfg.seed} --eval-episodes 0"
+                     f"--novelty-bonus {cfg.novelty_bonus:g} --novelty-schedule {cfg.novelty_schedule} "
+                     f"--seed {cfg.seed} --eval-episodes 0"
                      f"{_other_settings(cfg)} --out {run}")
     target = f" --target {args.target[0]}={args.target[1]:g}" if args.target else ""
     lines += [f"python benchmarks/learning_curve.py {runs} --name {args.name} --episodes {args.episodes}{target}",

@@ -313,6 +313,7 @@ _TRAIN_FIELDS = {"seed": "seed", "steps": "total_steps",
                  "update_groups": "update_groups", "vtrace": "vtrace",
                  "gamma": "gamma", "gae_lambda": "gae_lambda", "reward_scale": "reward_scale",
                  "wall_penalty_weight": "wall_penalty_weight", "novelty_bonus": "novelty_bonus",
+                 "novelty_schedule": "novelty_schedule",
                  "entropy_coef": "entropy_coef", "optimizer": "optimizer", "lr": "lr",
                  "lr_schedule": "lr_schedule", "entropy_schedule": "entropy_schedule",
                  "grad_clip": "max_grad_norm",
@@ -385,8 +386,11 @@ def add_train(subparsers) -> None:
                    help=f"weight of the -0.2 wall penalty in the returns; the evaluated reward keeps "
                         f"it (default: {d['wall_penalty_weight']})")
     t.add_argument("--novelty-bonus", metavar="B", type=float, default=None,
-                   help=f"reward in the returns for each step into a maze cell new to the trip, "
-                        f"falling to 0 at the last step; 0 is off (default: {d['novelty_bonus']})")
+                   help=f"reward in the returns for each step into a maze cell new to the trip; "
+                        f"0 is off (default: {d['novelty_bonus']})")
+    t.add_argument("--novelty-schedule", choices=SCHEDULES, default=None,
+                   help="keep the novelty bonus for the whole run, or fade it to 0 at the last step "
+                        f"(default: {d['novelty_schedule']})")
     t.add_argument("--entropy-coef", metavar="C", type=float, default=None,
                    help=f"entropy cost (default: {d['entropy_coef']})")
     t.add_argument("--entropy-schedule", choices=SCHEDULES, default=None,

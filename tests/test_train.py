@@ -890,6 +890,8 @@ def test_new_runs_get_the_default_novelty_bonus(tmp_path):
     parse = lambda *a: cli.train_config_from_args(parser.parse_args(["train", "--task", STAGE, *a, "--out", str(tmp_path)]))  # noqa: E731
     assert parse().novelty_bonus == default
     assert parse("--novelty-bonus", "0").novelty_bonus == 0.0
+    assert parse("--novelty-schedule", "constant").novelty_schedule == "constant"
+    assert parse("--novelty-schedule", "linear").novelty_schedule == "linear"
     assert parse("--config", "paper").novelty_bonus == 0.0
     spec = TrainSpec(stage=STAGE, map_set="09x09-training", map_ids=(127,), steps=1000, seed=0, workers=1,
                      image_size=32, episode_steps=60, apple_prob=0.25, random_textures=False)
