@@ -100,23 +100,30 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    # One series per setting and budget (summary_rows rounds budgets to 0.1M), side by side.
-    series = sorted({(r["setting"], r["steps"]) for r in rows}, key=lambda k: (k[1], k[0]))
+    # One series per setting (a colour, side by side) and budget (a marker; summary_rows rounds
+    # budgets to 0.1M).
+    settings = list(dict.fromkeys(r["setting"] for r in rows))
+    budgets = sorted({r["steps"] for r in rows})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, (setting, budget) in enumerate(series):
-        chosen = [r for r in rows if (r["setting"], r["steps"]) == (setting, budget)]
-        shift = 0.25 * (i - (len(series) - 1) / 2)  # In cells, so series on one map do not overlap.
-        xs = [r["path_cells"] + shift for r in chosen for _ in r["seeds"]]
-        ys = [s["ratio"] for r in chosen for s in r["seeds"]]
-        label = ", ".join(filter(None, (setting, f"{budget / 1e6:g}M steps", "each seed")))
-        colour = colours[i % len(colours)]
-        ax.scatter(xs, ys, color=colour, alpha=0.5, label=label)
-        ax.scatter([r["path_cells"] + shift for r in chosen], [r["median_ratio"] for r in chosen],
-                   color=colour, marker="_", s=300, linewidths=2)
-        if i == 0:  # Each map labelled once.
+    labelled = set()
+    for budget in budgets:
+        for i, setting in enumerate(settings):
+            chosen = [r for r in rows if (r["setting"], r["steps"]) == (setting, budget)]
+            if not chosen:
+                continue
+            shift = 0.25 * (i - (len(settings) - 1) / 2)  # In cells, so settings do not overlap.
+            colour, marker = colours[i % len(colours)], "osD^v"[budgets.index(budget) % 5]
+            label = ", ".join(filter(None, (setting, f"{budget / 1e6:g}M steps", "each seed")))
+            ax.scatter([r["path_cells"] + shift for r in chosen for _ in r["seeds"]],
+                       [s["ratio"] for r in chosen for s in r["seeds"]],
+                       color=colour, marker=marker, alpha=0.5, label=label)
+            ax.scatter([r["path_cells"] + shift for r in chosen], [r["median_ratio"] for r in chosen],
+                       color=colour, marker="_", s=300, linewidths=2)
             for r in chosen:
-                ax.annotate(f"map {r['map_id']}", (r["path_cells"], r["median_ratio"]),
-                            textcoords="offset points", xytext=(6, 4), fontsize=8)
+                if r["map_id"] not in labelled:  # Each map labelled once.
+                    labelled.add(r["map_id"])
+                    ax.annotate(f"map {r['map_id']}", (r["path_cells"], r["median_ratio"]),
+                                textcoords="offset points", xytext=(8, 4), fontsize=8)
     ax.axhline(1.0, color="grey", lw=0.8, ls="--", label="the oracle's goals")
     ax.set_xlabel("shortest spawn-to-goal path (cells)")
     ax.set_ylabel("goals / oracle's goals (median: bar)")
