@@ -55,8 +55,8 @@ def _latency_ci(records: list[dict], seed: int = 0) -> tuple[float, float, float
 
 # Settings the train command above spells out, or that do not change what is learned.
 _SPELLED_OUT = {"task", "net", "total_steps", "workers", "envs_per_worker", "update_groups", "rollout",
-                "lr_schedule", "novelty_bonus", "novelty_schedule", "seed", "eval_episodes", "eval_greedy", "log_interval_s",
-                "checkpoint_interval_s", "stall_timeout_s", "max_worker_restarts"}
+                "lr_schedule", "novelty_bonus", "novelty_schedule", "seed", "eval_episodes", "eval_greedy",
+                "log_interval_s", "checkpoint_interval_s", "stall_timeout_s", "max_worker_restarts"}
 
 
 def _other_settings(cfg: A3CConfig) -> str:

@@ -9,8 +9,9 @@ Reads the evaluation tables that ``benchmarks/learning_curve.py`` wrote under
 ``benchmarks/results/learning/`` (``NAME.md``, one per map and setting), takes each seed's
 ``goals / oracle`` and agent steps, and sets them beside the map's shortest spawn-to-goal path in
 cells (:func:`common.goal_distance`).  Writes ``OUT.md`` (one row per map and budget, tables of
-the same ones merged: map, path cells, steps, each seed's ratio and their median) and ``OUT.png`` (the ratios against the path length,
-one point per seed, the median marked, each labelled with its map) into the same folder.  With
+the same ones merged: map, path cells, steps, each seed's ratio and their median) and ``OUT.png``
+(the ratios against the path length, one point per seed, the median marked, each labelled with
+its map) into the same folder.  With
 ``--setting LABEL TABLE ...`` given more than once, each setting is its own series, so two
 settings' runs on the same maps stand side by side.
 """
@@ -105,7 +106,7 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
     settings = list(dict.fromkeys(r["setting"] for r in rows))
     budgets = sorted({r["steps"] for r in rows})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    labelled = set()
+    named_maps = set()
     for budget in budgets:
         for i, setting in enumerate(settings):
             chosen = [r for r in rows if (r["setting"], r["steps"]) == (setting, budget)]
@@ -120,8 +121,8 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
             ax.scatter([r["path_cells"] + shift for r in chosen], [r["median_ratio"] for r in chosen],
                        color=colour, marker="_", s=300, linewidths=2)
             for r in chosen:
-                if r["map_id"] not in labelled:  # Each map labelled once.
-                    labelled.add(r["map_id"])
+                if r["map_id"] not in named_maps:  # Each map labelled once.
+                    named_maps.add(r["map_id"])
                     ax.annotate(f"map {r['map_id']}", (r["path_cells"], r["median_ratio"]),
                                 textcoords="offset points", xytext=(8, 4), fontsize=8)
     ax.axhline(1.0, color="grey", lw=0.8, ls="--", label="the oracle's goals")
