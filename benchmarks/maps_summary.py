@@ -11,9 +11,8 @@ Reads the evaluation tables that ``benchmarks/learning_curve.py`` wrote under
 cells (:func:`common.goal_distance`).  Writes ``OUT.md`` (one row per map and budget, tables of
 the same ones merged: map, path cells, steps, each seed's ratio and their median) and ``OUT.png``
 (the ratios against the path length, one point per seed, the median marked, each labelled with
-its map) into the same folder.  With
-``--setting LABEL TABLE ...`` given more than once, each setting is its own series, so two
-settings' runs on the same maps stand side by side.
+its map) into the same folder.  With ``--setting LABEL TABLE ...`` given more than once, each
+setting is its own series, so two settings' runs on the same maps stand side by side.
 """
 
 from __future__ import annotations
