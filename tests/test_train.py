@@ -25,7 +25,7 @@ from mjnav.experiments.grid import TrainSpec
 from mjnav.suite.nav_maze import StepEvents
 from mjnav.suite import TaskSpec
 from mjnav.train import A3CConfig, CheckpointError, NonFiniteWeights, load_checkpoint, save_checkpoint, train
-from mjnav.train.checkpoint import _clone_state, restore_training_state
+from mjnav.train.checkpoint import NONFINITE_NAME, _clone_state, restore_training_state
 from mjnav.train.learner import NonFiniteUpdate, apply_gradients, gae_returns, learn, update
 from mjnav.train.optim import SharedAdam, SharedRMSprop
 from mjnav.train.progress import PROGRESS_FIELDS, format_duration, log_line
@@ -631,9 +631,13 @@ def test_nan_weights_are_never_saved_and_never_loaded(saved_checkpoint, tmp_path
     with torch.no_grad():
         model.value.bias.fill_(float("inf"))
     _, optimizer = restore_training_state(config, None)
-    with pytest.raises(NonFiniteWeights, match="value.bias"):
+    with pytest.raises(NonFiniteWeights, match=r"at step 80: value.bias: 1 of 1 elements \(exp_avg 0, "
+                                               r"exp_avg_sq 0 of them non-finite; step 0; largest finite \|w\| none\)"):
         save_checkpoint(path, config, model, optimizer, 80, {}, {})
     assert path.read_bytes() == before                            # the finite one is kept
+    dump = torch.load(path.with_name(NONFINITE_NAME), weights_only=True)   # the state as it was
+    assert dump["global_step"] == 80 and torch.isinf(dump["model"]["value.bias"]).all()
+    assert set(dump["optimizer"]["state"][0]) == {"step", "exp_avg", "exp_avg_sq"}
 
 
 # --- training runs -----------------------------------------------------------------------------
@@ -807,6 +811,24 @@ def test_non_finite_training_stops_with_a_clear_error_and_keeps_the_finite_check
         train(config, run, show_progress=False)
     ckpt = load_checkpoint(run / "checkpoint.pt")                   # loads: it is finite
     assert ckpt.global_step <= 3 * config.batch_size               # nothing after the NaN update
+    assert not (run / NONFINITE_NAME).exists()                     # a NaN loss, the weights finite
+
+
+def test_weights_gone_infinite_stop_training_and_their_state_is_kept_for_a_post_mortem(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    config = tiny_config(total_steps=10**6, checkpoint_interval_s=1e-3, log_interval_s=0.2)
+    name, first = next(NavA3C(config.net).named_parameters())
+    monkeypatch.setenv(FAULT_ENV, "0:3:inf")                       # after worker 0's 4th step
+    # The next update's loss or the next checkpoint finds it, whichever comes first; the moments
+    # stay finite, so the report points at the weight, not at a gradient.
+    with pytest.raises(NonFiniteWeights, match=rf"{re.escape(name)}: 1 of {first.numel()} elements "
+                                               r"\(exp_avg 0, exp_avg_sq 0 of them non-finite"):
+        train(config, run, show_progress=False)
+    dump = torch.load(run / NONFINITE_NAME, weights_only=True)
+    assert torch.isinf(dump["model"][name].view(-1)[0]) and torch.isfinite(dump["model"][name].view(-1)[1:]).all()
+    assert dump["global_step"] >= 4 * config.batch_size
+    ckpt = load_checkpoint(run / "checkpoint.pt")                   # the last finite one loads
+    assert ckpt.global_step <= dump["global_step"]
 
 
 def test_too_many_workers_are_capped_with_a_warning():

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
@@ -20,8 +21,11 @@ from mjnav.files import atomic_write
 from mjnav.train.config import A3CConfig
 from mjnav.train.optim import make_optimizer
 
-__all__ = ["CHECKPOINT_NAME", "Checkpoint", "CheckpointError", "NonFiniteWeights", "load_checkpoint",
-           "restore_training_state", "save_checkpoint"]
+__all__ = ["CHECKPOINT_NAME", "Checkpoint", "CheckpointError", "NONFINITE_NAME", "NonFiniteWeights",
+           "load_checkpoint", "non_finite_report", "record_non_finite", "restore_training_state",
+           "save_checkpoint"]
+
+NONFINITE_NAME = "nonfinite.pt"  # The shared state as it was when it stopped being finite.
 
 
 class NonFiniteWeights(RuntimeError):
@@ -53,12 +57,57 @@ def _clone_state(x):
     return x
 
 
+def non_finite_report(model: NavA3C, optimizer) -> str:
+    """Where ``model``'s weights are not finite, and what the optimizer's state holds there.
+
+    One entry per non-finite parameter: how many of its elements are NaN or infinite, how many
+    of the optimizer's moments at those elements are too, its step counter and the largest finite
+    weight, e.g. ``lstm1.weight_hh_l0: 3 of 262144 elements (exp_avg 0, exp_avg_sq 0 of them
+    non-finite; step 20262; largest finite |w| 4.1)``.  Moments that stayed finite where a weight
+    did not point at the step's arithmetic, not at a gradient.  Empty when every weight is finite.
+    """
+    parts = []
+    for (name, p), st in zip(model.named_parameters(), optimizer.state):
+        bad = ~torch.isfinite(p.detach())
+        n_bad = int(bad.sum())
+        if not n_bad:
+            continue
+        moments = ", ".join(f"{k} {int((~torch.isfinite(v[bad])).sum())}"
+                            for k, v in st.items() if k != "step")
+        finite = p.detach()[~bad]
+        largest = f"{float(finite.abs().max()):.3g}" if finite.numel() else "none"
+        parts.append(f"{name}: {n_bad} of {p.numel()} elements ({moments} of them non-finite; "
+                     f"step {int(st['step'])}; largest finite |w| {largest})")
+    return "; ".join(parts)
+
+
+def record_non_finite(run_dir, model: NavA3C, optimizer, global_step: int) -> str:
+    """For weights that are not finite: keeps the state for a post-mortem and says where it went wrong.
+
+    Writes the weights and optimizer state as they are, NaN included, to
+    ``run_dir/``:data:`NONFINITE_NAME` (``torch.load(..., weights_only=True)`` gives ``{"model",
+    "optimizer", "global_step"}``; no checkpoint, training never reads it) and returns
+    :func:`non_finite_report` naming that file.  Returns "" (writing nothing) when all are finite.
+    """
+    if not non_finite_parameters(model):
+        return ""
+    dump = Path(run_dir) / NONFINITE_NAME
+    obj = {"model": _clone_state(dict(model.state_dict())),
+           "optimizer": _clone_state(optimizer.state_dict()), "global_step": int(global_step)}
+    atomic_write(dump, lambda f: torch.save(obj, f))
+    return f"{non_finite_report(model, optimizer)} (the state as it was: {dump})"
+
+
 def save_checkpoint(path, config: A3CConfig, model: NavA3C, optimizer, global_step: int,
                     worker_rng: dict, stats: dict) -> None:
-    """Writes a checkpoint atomically; raises :class:`NonFiniteWeights` (writing nothing) for NaN weights."""
-    bad = non_finite_parameters(model)
-    if bad:
-        raise NonFiniteWeights(f"the weights are not finite ({', '.join(bad[:5])}); "
+    """Writes a checkpoint atomically.
+
+    For weights that are not finite it writes none: it raises :class:`NonFiniteWeights` with
+    :func:`record_non_finite`'s report (the state goes to :data:`NONFINITE_NAME` beside ``path``).
+    """
+    report = record_non_finite(Path(path).parent, model, optimizer, global_step)
+    if report:
+        raise NonFiniteWeights(f"the weights are not finite at step {global_step}: {report}; "
                                f"{path} keeps the last finite checkpoint")
     obj = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": config.to_dict(),
            "model": _clone_state(dict(model.state_dict())),

@@ -28,7 +28,7 @@ import torch.multiprocessing as mp
 
 from mjnav.files import DirectoryLock, atomic_write_text
 from mjnav.processes import sigterm_as_interrupt
-from mjnav.train.checkpoint import (CHECKPOINT_NAME, NonFiniteWeights, load_checkpoint,
+from mjnav.train.checkpoint import (CHECKPOINT_NAME, NonFiniteWeights, load_checkpoint, record_non_finite,
                                     restore_training_state, save_checkpoint)
 from mjnav.train.config import A3CConfig
 from mjnav.train.progress import RunLog
@@ -265,9 +265,11 @@ def _train(config: A3CConfig, out: Path, resume: bool, show_progress: bool | Non
             drain(0.25)
             if nonfinite:
                 stop_workers(STOP_JOIN_S)
+                report = record_non_finite(out, shared, optimizer, global_step.value)
+                where = f" Non-finite weights: {report}." if report else ""
                 raise NonFiniteWeights(f"training stopped at step {global_step.value}: "
-                                       f"{'; '.join(nonfinite)}. {ckpt_path} keeps the last finite "
-                                       "checkpoint; lower --lr or --grad-clip and resume from it")
+                                       f"{'; '.join(nonfinite)}.{where} {ckpt_path} keeps the last "
+                                       "finite checkpoint; lower --lr or --grad-clip and resume from it")
             step = global_step.value
             log.tick(step)
             now = time.monotonic()

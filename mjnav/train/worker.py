@@ -32,7 +32,8 @@ from mjnav.train.rollout import BatchedActor
 
 RNG_REPORT_UPDATES = 10       # A worker sends its RNG streams every this many updates.
 # "RANK:UPDATE" makes that worker raise at that update; "RANK:UPDATE:nan" makes its loss NaN
-# there (tests only).
+# there; "RANK:UPDATE:inf" puts an infinity into the first shared weight after that update's
+# step (tests only).
 FAULT_ENV = "MJNAV_A3C_FAULT"
 
 
@@ -151,6 +152,9 @@ def worker_main(rank: int, incarnation: int, config_dict: dict, shared_model: Na
                     messages.put(("nonfinite", rank, f"update {updates}: {exc}"))
                     finished = True
                     break
+                if updates == fault_update and fault_kind == "inf":
+                    with torch.no_grad():
+                        shared_params[0].view(-1)[0] = float("inf")   # After the step, as if it made it.
                 updates += 1
                 for episode in actor.pop_episodes():
                     messages.put(("episode", rank, episode))
