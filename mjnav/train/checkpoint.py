@@ -60,11 +60,11 @@ def _clone_state(x):
 def non_finite_report(model: NavA3C, optimizer) -> str:
     """Where ``model``'s weights are not finite, and what the optimizer's state holds there.
 
-    One entry per non-finite parameter: how many of its elements are NaN or infinite, how many
-    of the optimizer's moments at those elements are too, its step counter and the largest finite
-    weight, e.g. ``lstm1.weight_hh_l0: 3 of 262144 elements (exp_avg 0, exp_avg_sq 0 of them
-    non-finite; step 20262; largest finite |w| 4.1)``.  Moments that stayed finite where a weight
-    did not point at the step's arithmetic, not at a gradient.  Empty when every weight is finite.
+    One entry per non-finite parameter, ``NAME: N of SIZE elements (exp_avg A, exp_avg_sq B of
+    them non-finite; step S; largest finite |w| W)``: how many of its elements are NaN or
+    infinite, how many of the optimizer's moments at those elements are too, its step counter
+    and its largest finite weight.  Moments that stayed finite where a weight did not point at
+    the step's arithmetic, not at a gradient.  Empty when every weight is finite.
     """
     parts = []
     for (name, p), st in zip(model.named_parameters(), optimizer.state):
