@@ -188,12 +188,13 @@ def test_novelty_bonus_pays_each_cells_first_entry_per_trip():
     assert [e["novel_cells"] for e in episodes] == [1, 1]
 
 
-def test_novelty_bonus_falls_to_zero_at_the_last_step():
-    config = tiny_config(novelty_bonus=0.4, total_steps=1000)
-    assert config.novelty_schedule == "linear"
+def test_novelty_bonus_is_held_by_default_and_fades_to_zero_at_the_last_step_on_request():
+    held = tiny_config(novelty_bonus=0.4, total_steps=1000)
+    assert held.novelty_schedule == "constant"
+    assert held.novelty_bonus_at(0) == held.novelty_bonus_at(1000) == held.novelty_bonus_at(10 ** 6) == 0.4
+    config = tiny_config(novelty_bonus=0.4, total_steps=1000, novelty_schedule="linear")
     assert config.novelty_bonus_at(0) == 0.4 and config.novelty_bonus_at(1000) == 0.0
     assert config.novelty_bonus_at(750) == pytest.approx(0.1)
-    assert tiny_config(novelty_bonus=0.4, novelty_schedule="constant").novelty_bonus_at(10 ** 6) == 0.4
     with pytest.raises(ValueError, match="novelty_bonus"):
         tiny_config(novelty_bonus=-1.0)
     with pytest.raises(ValueError, match="novelty_schedule.*'cosine'"):

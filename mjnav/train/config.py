@@ -113,17 +113,24 @@ class A3CConfig:
     wall_penalty_weight: float = 1.0
     # A reward in the environment's units (goal 10, apple 1), in the returns only, for each step
     # into a maze cell the agent has not entered on its current trip (since the episode began or
-    # it last respawned): a count-based exploration bonus (mjnav/train/novelty.py).  Measured
-    # against 0 on the same seeds (benchmarks/results/learning/): map 127 at 1M, median of 3
-    # 115.3 against 102.7, every seed higher (map127_stage1_novelty05.md); map 246 at 1M, 1.02 of
+    # it last respawned): a count-based exploration bonus (mjnav/train/novelty.py).  Measured,
+    # fading to 0 (the schedule below before 2026-12-21), against 0 on the same seeds
+    # (benchmarks/results/learning/): map 127 at 1M, median of 3 115.3 against 102.7, every
+    # seed higher (map127_stage1_novelty05.md); map 246 at 1M, 1.02 of
     # the oracle's goals against 0.73 (map246_stage1_novelty05_1M.md); map 169 at 2M, 155.7
     # against 65.0 on the same seed (a second seed 122.7: map169_stage1_defaults.md), and with
     # lr 1.5e-3 a median of 2 189.2 against 77.1 (map169_stage1_lr15_novelty05.md); maps 336
     # and 445 (goals 20-22 cells away) at 1M, 0.12 and 0.26 against 0.02 and 0.11.  The paper has
     # none (0).
     novelty_bonus: float = 0.5
-    # "linear": the bonus falls to 0 at total_steps, so a run ends on the task's own reward.
-    novelty_schedule: str = "linear"
+    # "constant" keeps the bonus for the whole run; "linear" fades it to 0 at total_steps, so a
+    # run ends on the task's own reward.  Measured, held constant against fading, on the same
+    # seeds (benchmarks/results/learning/stage1_novelty_schedule_by_map.md): map 127 at 1M,
+    # 149.0, 124.6, 125.5 against 113.7, 124.1, 115.3; map 169 at 2M, 121.7 and 142.3 against 155.7
+    # and 122.7; map 246 at 1M, 1.04 of the oracle's goals against 1.02; the maps whose goals lie
+    # 18-22 cells away (192, 336, 445) about twice the goals at 1M, 0.17, 0.23 and 0.56 of the
+    # oracle's against 0.11, 0.12 and 0.26.
+    novelty_schedule: str = "constant"
 
     # --- loss weights ---------------------------------------------------------------------------
     value_coef: float = 0.5         # ikostrikov/pytorch-a3c and DeepMind's baseline cost 0.5.
