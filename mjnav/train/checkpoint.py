@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from mjnav.agents.nav_a3c import NavA3C, NavA3CConfig, non_finite_parameters
+from mjnav.agents.nav_a3c import NavA3C, NavA3CConfig
 from mjnav.agents.nav_a3c_agent import (CHECKPOINT_FORMAT, CHECKPOINT_NAME, CHECKPOINT_VERSION,
                                         CheckpointError, policy_from_checkpoint, read_checkpoint)
 from mjnav.files import atomic_write
@@ -89,13 +89,14 @@ def record_non_finite(run_dir, model: NavA3C, optimizer, global_step: int) -> st
     "optimizer", "global_step"}``; no checkpoint, training never reads it) and returns
     :func:`non_finite_report` naming that file.  Returns "" (writing nothing) when all are finite.
     """
-    if not non_finite_parameters(model):
+    report = non_finite_report(model, optimizer)
+    if not report:
         return ""
     dump = Path(run_dir) / NONFINITE_NAME
     obj = {"model": _clone_state(dict(model.state_dict())),
            "optimizer": _clone_state(optimizer.state_dict()), "global_step": int(global_step)}
     atomic_write(dump, lambda f: torch.save(obj, f))
-    return f"{non_finite_report(model, optimizer)} (the state as it was: {dump})"
+    return f"{report} (the state as it was: {dump})"
 
 
 def save_checkpoint(path, config: A3CConfig, model: NavA3C, optimizer, global_step: int,
