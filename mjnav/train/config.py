@@ -127,9 +127,9 @@ class A3CConfig:
     # run ends on the task's own reward.  Measured, held constant against fading, on the same
     # seeds (benchmarks/results/learning/stage1_novelty_schedule_by_map.md): map 127 at 1M,
     # 149.0, 124.6, 125.5 against 113.7, 124.1, 115.3; map 169 at 2M, 121.7, 142.3, 179.4 against
-    # 155.7, 122.7 (the fading bonus's third seed not run); map 246 at 1M, 1.04 of the oracle's goals against 1.02; the maps whose goals lie
-    # 18-22 cells away (192, 336, 445) about twice the goals at 1M, 0.17, 0.23 and 0.56 of the
-    # oracle's against 0.11, 0.12 and 0.26.
+    # 155.7, 122.7 (the fading bonus's third seed not run); map 246 at 1M, 1.04 of the oracle's
+    # goals against 1.02; the maps whose goals lie 18-22 cells away more goals at 1M, map 192 0.17
+    # and 0.11 (two seeds), 336 0.23, 445 0.56 of the oracle's against 0.11, 0.12 and 0.26.
     novelty_schedule: str = "constant"
 
     # --- loss weights ---------------------------------------------------------------------------
