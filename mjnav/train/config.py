@@ -120,7 +120,9 @@ class A3CConfig:
     # the oracle's goals against 0.73 (map246_stage1_novelty05_1M.md); map 169 at 2M, 155.7
     # against 65.0 on the same seed (a second seed 122.7: map169_stage1_defaults.md), and with
     # lr 1.5e-3 a median of 2 189.2 against 77.1 (map169_stage1_lr15_novelty05.md); maps 336
-    # and 445 (goals 20-22 cells away) at 1M, 0.12 and 0.26 against 0.02 and 0.11.  The paper has
+    # and 445 (goals 20-22 cells away) at 1M, 0.12 and 0.26 against 0.02 and 0.11.  Halved to
+    # 0.25 and held, fewer goals at 1M on maps 507 and 192, 0.15 and 0.07 against 0.22 and 0.17
+    # on the same seed (map507_stage1_nov025_1M.md, map192_stage1_nov025_1M.md).  The paper has
     # none (0).
     novelty_bonus: float = 0.5
     # "constant" keeps the bonus for the whole run; "linear" fades it to 0 at total_steps, so a
