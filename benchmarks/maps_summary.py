@@ -99,7 +99,7 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(9, 4.5))
     # One series per setting (a colour, side by side) and budget (a marker; summary_rows rounds
     # budgets to 0.1M).
     settings = list(dict.fromkeys(r["setting"] for r in rows))
@@ -129,7 +129,8 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
     ax.set_ylabel("goals / oracle's goals (median: bar)")
     ax.set_title(title, fontsize=10)
     ax.set_ylim(-0.02, max(1.3, max(s["ratio"] for r in rows for s in r["seeds"]) + 0.1))
-    ax.legend(fontsize=8, loc="best")
+    # Beside the axes, not on them: inside, loc="best" hid a data point.
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
