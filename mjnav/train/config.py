@@ -137,7 +137,8 @@ class A3CConfig:
     # map 336 0.84 and 0.95 (map336_stage1_novconst_s1_2M.md), map 742 (open rooms) 0.50 and
     # 0.37 (map742_stage1_novconst_s1_2M.md), map 192 0.25, 0.86 and 0.40
     # (map192_stage1_novconst_s2_2M.md).  One map went the other way by median: map 507 at 1M,
-    # 0.22 and 0.29 against 0.56 and 0.24 fading (map507_stage1_fading_s1_1M.md).
+    # 0.22 and 0.29 against 0.56 and 0.24 fading (map507_stage1_fading_s1_1M.md); held for 2M,
+    # 0.40 (map507_stage1_novconst_2M.md).
     novelty_schedule: str = "constant"
 
     # --- loss weights ---------------------------------------------------------------------------
