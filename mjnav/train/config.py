@@ -140,8 +140,8 @@ class A3CConfig:
     # 0.22 and 0.29 against 0.56 and 0.24 fading (map507_stage1_fading_s1_1M.md); held for 2M,
     # 0.40 (map507_stage1_novconst_2M.md).  On maps drawn at random (benchmarks/draw_maps.py),
     # map 220 at 1M 0.35 against 0.17 fading (map220_stage1_fading_1M.md); held for 2M, map 191
-    # 0.71 and 0.46 (0.21 at 1M; map191_stage1_novconst_s1_2M.md) and map 220 0.72
-    # (map220_stage1_novconst_2M.md); map 807 (goal 18 cells away) 0.39, still rising
+    # 0.71 and 0.46 (0.21 at 1M; map191_stage1_novconst_s1_2M.md) and map 220 0.72 and 0.85
+    # (map220_stage1_novconst_s1_2M.md); map 807 (goal 18 cells away) 0.39, still rising
     # (map807_stage1_novconst_2M.md).
     novelty_schedule: str = "constant"
 
