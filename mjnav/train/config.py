@@ -126,23 +126,15 @@ class A3CConfig:
     # none (0).
     novelty_bonus: float = 0.5
     # "constant" keeps the bonus for the whole run; "linear" fades it to 0 at total_steps, so a
-    # run ends on the task's own reward.  Measured, held constant against fading, on the same
-    # seeds (benchmarks/results/learning/stage1_novelty_schedule_by_map.md): map 127 at 1M,
-    # 149.0, 124.6, 125.5 against 113.7, 124.1, 115.3; map 169 at 2M, 121.7, 142.3, 179.4 against
-    # 155.7, 122.7 (the fading bonus's third seed not run); map 246 at 1M, 1.04 of the oracle's
-    # goals against 1.02; the maps whose goals lie 18-22 cells away more goals at 1M, map 192 0.17
-    # and 0.11, 336 0.23 and 0.30, 445 0.56 and 0.46 (two seeds each) of the oracle's against
-    # 0.11, 0.12 and 0.26; map 742 (open rooms) 0.24 against 0.18.  Held, map 445 at 2M
-    # matched the oracle's goals on two seeds (1.03, 1.05; map445_stage1_novconst_s1_2M.md),
-    # map 336 0.84 and 0.95 (map336_stage1_novconst_s1_2M.md), map 742 (open rooms) 0.50 and
-    # 0.37 (map742_stage1_novconst_s1_2M.md), map 192 0.25, 0.86 and 0.40
-    # (map192_stage1_novconst_s2_2M.md).  One map went the other way by median: map 507 at 1M,
-    # 0.22 and 0.29 against 0.56 and 0.24 fading (map507_stage1_fading_s1_1M.md); held for 2M,
-    # 0.40 (map507_stage1_novconst_2M.md).  On maps drawn at random (benchmarks/draw_maps.py),
-    # map 220 at 1M 0.35 against 0.17 fading (map220_stage1_fading_1M.md); held for 2M, map 191
-    # 0.71 and 0.46 (0.21 at 1M; map191_stage1_novconst_s1_2M.md) and map 220 0.72 and 0.85
-    # (map220_stage1_novconst_s1_2M.md); map 807 (goal 18 cells away) 0.39, still rising
-    # (map807_stage1_novconst_2M.md).
+    # run ends on the task's own reward.  Measured, held against fading on the same seeds
+    # (benchmarks/results/learning/stage1_novelty_schedule_by_map.md): map 127 at 1M, 149.0,
+    # 124.6, 125.5 against 113.7, 124.1, 115.3; map 169 at 2M, 121.7, 142.3, 179.4 against
+    # 155.7, 122.7; map 246 at 1M, 1.04 of the oracle's goals against 1.02; with goals 18-22
+    # cells away, more goals at 1M: map 192 0.17 and 0.11, 336 0.23 and 0.30, 445 0.56 and 0.46
+    # against 0.11, 0.12 and 0.26; map 742 (open rooms) 0.24 against 0.18; map 220 0.35
+    # against 0.17.  One map went the other way by median: map 507 at 1M, 0.22 and 0.29
+    # against 0.56 and 0.24 (map507_stage1_fading_s1_1M.md).  The same file lists every run
+    # held for 2M steps, by map and seed.
     novelty_schedule: str = "constant"
 
     # --- loss weights ---------------------------------------------------------------------------
