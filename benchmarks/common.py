@@ -1,14 +1,17 @@
-"""Helpers shared by the benchmark scripts: fresh-process parts, peak memory, pass marks, and
-how far a map's goal lies from its spawn."""
+"""Helpers shared by the benchmark scripts: fresh-process parts, peak memory, pass marks, how far
+a map's goal lies from its spawn, and reading the learning tables back."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import re
 import resource
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -66,3 +69,45 @@ def goal_distance(map_set: str, map_id: int) -> int:
     """Cells on the shortest path from any of the map's spawn cells to its nearest goal cell."""
     maze = maps.load(map_set, map_id)
     return min(maze.shortest_path_length(s, g) for s in maze.spawn_cells for g in maze.goal_cells)
+
+
+LEARNING = Path(__file__).parent / "results" / "learning"
+# learning_curve.py's title line: "# NAME: stage S (TASK), map ID of MAP_SET".
+_TITLE = re.compile(r"^# (?P<name>\S+): stage (?P<stage>\d) \((?P<task>\w+)\), "
+                    r"map (?P<map_id>\d+) of (?P<map_set>\S+)$")
+# Its table's rows: "| AGENT | STEPS | REWARD ± SD | GOALS | RATIO | LATENCY [LO, HI] | DI | SPL |",
+# "–" where a figure is undefined; a trained agent is "NavA3C+D1D2L seed S".
+_NUMBER = r"(?:-?[\d.]+|–)"
+_ROW = re.compile(rf"^\| (?P<agent>NavA3C\+D1D2L seed (?P<seed>\d+)|random|oracle \(privileged\)) \| "
+                  rf"(?P<steps>\d*) \| (?P<reward>{_NUMBER}) ± {_NUMBER} \| (?P<goals>{_NUMBER}) \| "
+                  rf"(?P<ratio>{_NUMBER}) \| (?P<latency>{_NUMBER}) \[(?P<latency_lo>{_NUMBER}), "
+                  rf"(?P<latency_hi>{_NUMBER})\] \| (?P<di>{_NUMBER}) \| (?P<spl>{_NUMBER}) \|")
+
+
+def _number(text: str) -> float:
+    return math.nan if text == "–" else float(text)
+
+
+def read_table(name: str) -> dict:
+    """One table of ``benchmarks/learning_curve.py`` (``results/learning/NAME.md``): its map and
+    stage, each trained seed's figures (``seeds``) and the oracle's (``oracle``); NaN where the
+    table has "–".  ValueError naming the file if there is no such table or it is not one."""
+    path = LEARNING / f"{name}.md"
+    if not path.is_file():
+        known = sorted(p.stem for p in LEARNING.glob("*.md"))
+        raise ValueError(f"no table {path}; the tables under {LEARNING} are: {', '.join(known)}")
+    lines = path.read_text().splitlines()
+    title = _TITLE.match(lines[0]) if lines else None
+    rows = [m.groupdict() for m in map(_ROW.match, lines) if m]
+    seeds = [r for r in rows if r["seed"] is not None]
+    oracle = [r for r in rows if r["agent"] == "oracle (privileged)"]
+    if title is None or not seeds or not oracle:
+        raise ValueError(f"{path} is not a table written by benchmarks/learning_curve.py (no title "
+                         "line naming the map, or no 'NavA3C+D1D2L seed' or oracle rows)")
+    figures = ("reward", "goals", "ratio", "latency", "latency_lo", "latency_hi", "di", "spl")
+
+    def parsed(r):
+        return {k: _number(r[k]) for k in figures}
+
+    return {"name": name, **title.groupdict(), "oracle": parsed(oracle[0]),
+            "seeds": [{"seed": int(r["seed"]), "steps": int(r["steps"]), **parsed(r)} for r in seeds]}

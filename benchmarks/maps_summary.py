@@ -18,39 +18,12 @@ setting is its own series, so two settings' runs on the same maps stand side by 
 from __future__ import annotations
 
 import argparse
-import re
 import statistics
 from pathlib import Path
 
-from common import goal_distance
+from common import LEARNING, goal_distance, read_table
 
 from mjnav.world import maps
-
-OUT = Path(__file__).parent / "results" / "learning"
-# learning_curve.py's title line: "# NAME: stage S (TASK), map ID of MAP_SET".
-_TITLE = re.compile(r"^# (?P<name>\S+): stage (?P<stage>\d) \((?P<task>\w+)\), "
-                    r"map (?P<map_id>\d+) of (?P<map_set>\S+)$")
-# A trained agent's row of its table: "| NavA3C+D1D2L seed S | STEPS | REWARD ± SD | GOALS | RATIO | ...".
-_AGENT_ROW = re.compile(r"^\| NavA3C\+D1D2L seed (?P<seed>\d+) \| (?P<steps>\d+) \| (?P<reward>-?[\d.]+) ± "
-                        r"[\d.]+ \| (?P<goals>[\d.]+) \| (?P<ratio>[\d.]+) \|")
-
-
-def read_table(name: str) -> dict:
-    """One evaluation table's map, stage and per-seed figures; ValueError naming the file if it
-    is not a learning_curve.py table."""
-    path = OUT / f"{name}.md"
-    if not path.is_file():
-        known = sorted(p.stem for p in OUT.glob("*.md"))
-        raise ValueError(f"no table {path}; the tables under {OUT} are: {', '.join(known)}")
-    lines = path.read_text().splitlines()
-    title = _TITLE.match(lines[0]) if lines else None
-    seeds = [m.groupdict() for m in map(_AGENT_ROW.match, lines) if m]
-    if title is None or not seeds:
-        raise ValueError(f"{path} is not a table written by benchmarks/learning_curve.py "
-                         "(no title line naming the map, or no 'NavA3C+D1D2L seed' rows)")
-    return {"name": name, **title.groupdict(),
-            "seeds": [{"seed": int(s["seed"]), "steps": int(s["steps"]), "reward": float(s["reward"]),
-                       "goals": float(s["goals"]), "ratio": float(s["ratio"])} for s in seeds]}
 
 
 def summary_rows(names: list[str], setting: str = "") -> list[dict]:
@@ -164,11 +137,11 @@ def main() -> None:
     if args.title != parser.get_default("title"):
         words.append(f'--title "{args.title}"')
     command = " ".join(words)
-    md = OUT / f"{args.name}.md"
+    md = LEARNING / f"{args.name}.md"
     tmp = md.with_suffix(".md.tmp")
     tmp.write_text(_markdown(rows, args.name, args.title, command))
     tmp.replace(md)
-    _plot(rows, OUT / f"{args.name}.png", args.title)
+    _plot(rows, LEARNING / f"{args.name}.png", args.title)
     for r in rows:
         print(f"map {r['map_id']:>4}  path {r['path_cells']:>2} cells  {r['setting'] or '-':<16}  "
               f"{r['steps'] / 1e6:.1f}M  goals / oracle {r['median_ratio']:.2f}")
