@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mjnav.files import atomic_write
 from mjnav.world import maps
 
 
@@ -111,3 +112,24 @@ def read_table(name: str) -> dict:
 
     return {"name": name, **title.groupdict(), "oracle": parsed(oracle[0]),
             "seeds": [{"seed": int(r["seed"]), "steps": int(r["steps"]), **parsed(r)} for r in seeds]}
+
+
+def add_setting_option(parser: argparse.ArgumentParser, required: bool = False) -> None:
+    """Adds ``--setting LABEL TABLE [TABLE ...]``, given once per labelled series of learning tables."""
+    parser.add_argument("--setting", nargs="+", action="append", required=required,
+                        default=None if required else [], metavar=("LABEL", "TABLE"),
+                        help="a labelled series: LABEL then its tables' names; give it once per setting")
+
+
+def check_settings(parser: argparse.ArgumentParser, settings: list[list[str]]) -> None:
+    """Ends the program with a usage error if a ``--setting`` lacks a label or a table."""
+    if any(len(group) < 2 for group in settings):
+        parser.error(f"--setting takes a label and at least one table, got {settings}")
+
+
+def save_figure(fig, path: Path) -> None:
+    """Writes ``fig`` as a PNG at ``path`` atomically and closes it."""
+    import matplotlib.pyplot as plt
+
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
+    plt.close(fig)

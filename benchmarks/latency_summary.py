@@ -24,9 +24,10 @@ import math
 import statistics
 from pathlib import Path
 
-from common import LEARNING, read_table
+from common import LEARNING, add_setting_option, check_settings, read_table, save_figure
 
 from mjnav import paper
+from mjnav.files import atomic_write_text
 
 BASELINES = Path(__file__).parent / "results" / "baselines.csv"
 
@@ -122,21 +123,16 @@ def _plot(rows: list[dict], references: dict, path: Path) -> None:
     goals.set_title("goals per episode as a fraction of the oracle's", fontsize=10)
     goals.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path)
 
 
 def main() -> None:
     """Reads the named tables and writes the latency table and figure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--setting", nargs="+", action="append", required=True, metavar=("LABEL", "TABLE"),
-                        help="a labelled series: LABEL then its tables' names; give it once per setting")
+    add_setting_option(parser, required=True)
     parser.add_argument("--name", required=True, help="the summary's file name (without .md/.png)")
     args = parser.parse_args()
-    if any(len(group) < 2 for group in args.setting):
-        parser.error(f"--setting takes a label and at least one table, got {args.setting}")
+    check_settings(parser, args.setting)
     try:
         rows = read_settings(args.setting)
     except ValueError as exc:
@@ -150,9 +146,7 @@ def main() -> None:
                         *(f'--setting "{label}" ' + " ".join(names) for label, *names in args.setting),
                         f"--name {args.name}"])
     md = LEARNING / f"{args.name}.md"
-    tmp = md.with_suffix(".md.tmp")
-    tmp.write_text(_markdown(rows, args.name, references, command))
-    tmp.replace(md)
+    atomic_write_text(md, _markdown(rows, args.name, references, command))
     _plot(rows, references, LEARNING / f"{args.name}.png")
     for r in rows:
         print(f"{r['setting']:<24} {r['steps'] / 1e6:.1f}M seed {r['seed']}  latency {_fmt(r['latency'])} "

@@ -21,8 +21,16 @@ import argparse
 import statistics
 from pathlib import Path
 
-from common import LEARNING, goal_distance, read_table
+from common import (
+    LEARNING,
+    add_setting_option,
+    check_settings,
+    goal_distance,
+    read_table,
+    save_figure,
+)
 
+from mjnav.files import atomic_write_text
 from mjnav.world import maps
 
 
@@ -105,23 +113,18 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
     # Beside the axes, not on them: inside, loc="best" hid a data point.
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path)
 
 
 def main() -> None:
     """Reads the named tables and writes the summary table and figure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("tables", nargs="*", help="names of tables under benchmarks/results/learning/")
-    parser.add_argument("--setting", nargs="+", action="append", default=[], metavar=("LABEL", "TABLE"),
-                        help="a labelled series: LABEL then its tables' names; give it once per setting")
+    add_setting_option(parser)
     parser.add_argument("--name", required=True, help="the summary's file name (without .md/.png)")
     parser.add_argument("--title", default="NavA3C+D1D2L, stage 1, by map")
     args = parser.parse_args()
-    if any(len(group) < 2 for group in args.setting):
-        parser.error(f"--setting takes a label and at least one table, got {args.setting}")
+    check_settings(parser, args.setting)
     if not args.tables and not args.setting:
         parser.error("name at least one table (or --setting LABEL TABLE ...)")
     try:
@@ -138,9 +141,7 @@ def main() -> None:
         words.append(f'--title "{args.title}"')
     command = " ".join(words)
     md = LEARNING / f"{args.name}.md"
-    tmp = md.with_suffix(".md.tmp")
-    tmp.write_text(_markdown(rows, args.name, args.title, command))
-    tmp.replace(md)
+    atomic_write_text(md, _markdown(rows, args.name, args.title, command))
     _plot(rows, LEARNING / f"{args.name}.png", args.title)
     for r in rows:
         print(f"map {r['map_id']:>4}  path {r['path_cells']:>2} cells  {r['setting'] or '-':<16}  "
