@@ -10,7 +10,8 @@ with the same seeds, so all face the same goals and spawns and ``goals / oracle`
 ratio.  Writes into ``benchmarks/results/learning/``: ``NAME_SEED_progress.csv`` (copies),
 ``NAME_curve.png`` (episode reward and goals against agent steps, every seed, with the
 evaluations and the paper's number as lines) and ``NAME.md`` (the table, the median over seeds,
-the target check and the commands).  Latency 1:>1 is the paper's ratio of means with a bootstrap
+the target check, each agent's goal-to-goal trips as :mod:`trip_lengths` counts them, and the
+commands).  Latency 1:>1 is the paper's ratio of means with a bootstrap
 95% interval over episodes.
 """
 
@@ -25,6 +26,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import trip_lengths
 
 from mjnav import curves, evaluate, metrics, paper
 from mjnav.train import A3CConfig
@@ -217,6 +219,12 @@ def main() -> None:
         got = medians[metric]
         lines += ["", f"Target: median {metric} >= {value:g}: **{got:.2f} "
                       f"{'met' if got >= value else 'not met'}**."]
+    lines += ["", "Goal-to-goal trips of the evaluation (`benchmarks/trip_lengths.py`; a trip runs from the "
+                  "respawn after a goal to the next goal, the first trip from the episode's spawn):", "",
+              trip_lengths.HEADER.format(lost=trip_lengths.LOST), "|---|---|---|---|---|---|---|"]
+    for label, agent_dir in [(f"seed {r['seed']}", r["run"]) for r in learned] + [("oracle", "oracle")]:
+        records = evaluate.read_records(args.evals / args.name / agent_dir / evaluate.EPISODES_FILE)
+        lines.append(trip_lengths.row(label, records, trip_lengths.LOST))
     lines += ["", "Training goals per episode (apples on), the mean over the episodes that ended in "
                   "each tenth of the run:", "", *_window_table(run_curves, configs)]
     if all(np.isfinite(c.novel_cells).any() for c in run_curves):

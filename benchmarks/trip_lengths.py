@@ -23,6 +23,9 @@ import numpy as np
 from mjnav.evaluate import EPISODES_FILE, read_records
 from mjnav.metrics import return_times
 
+LOST = 150  # Steps: a trip longer than this is "lost" (on map 127 the oracle's median trip is 68).
+HEADER = "| evaluation | episodes | trips | median trip | 90th pct | > {lost} steps | median first trip |"
+
 
 def _stats(trips: np.ndarray, lost: int) -> str:
     """``trips | median | 90th pct | fraction > lost`` table cells."""
@@ -54,11 +57,10 @@ def main() -> None:
     """Command line: see the module docstring."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("dirs", nargs="+", type=Path, help="evaluation output directories")
-    parser.add_argument("--lost", type=int, default=150, help="a trip longer than this is 'lost'")
+    parser.add_argument("--lost", type=int, default=LOST, help="a trip longer than this is 'lost'")
     parser.add_argument("--out", type=Path, help="also write the table to this markdown file")
     args = parser.parse_args()
-    lines = [f"| evaluation | episodes | trips | median trip | 90th pct | > {args.lost} steps | median first trip |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [HEADER.format(lost=args.lost), "|---|---|---|---|---|---|---|"]
     by_cell = ["", f"| evaluation | first cell after the respawn | trips | median trip | 90th pct | > {args.lost} steps |",
                "|---|---|---|---|---|---|"]
     for d in args.dirs:
