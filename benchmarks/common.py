@@ -18,6 +18,18 @@ import numpy as np
 from mjnav.files import atomic_write
 from mjnav.world import maps
 
+LEARNING = Path(__file__).parent / "results" / "learning"
+# learning_curve.py's title line: "# NAME: stage S (TASK), map ID of MAP_SET".
+_TITLE = re.compile(r"^# (?P<name>\S+): stage (?P<stage>\d) \((?P<task>\w+)\), "
+                    r"map (?P<map_id>\d+) of (?P<map_set>\S+)$")
+# Its table's rows: "| AGENT | STEPS | REWARD ± SD | GOALS | RATIO | LATENCY [LO, HI] | DI | SPL |",
+# "–" where a figure is undefined; a trained agent is "NavA3C+D1D2L seed S".
+_NUMBER = r"(?:-?[\d.]+|–)"
+_ROW = re.compile(rf"^\| (?P<agent>NavA3C\+D1D2L seed (?P<seed>\d+)|random|oracle \(privileged\)) \| "
+                  rf"(?P<steps>\d*) \| (?P<reward>{_NUMBER}) ± {_NUMBER} \| (?P<goals>{_NUMBER}) \| "
+                  rf"(?P<ratio>{_NUMBER}) \| (?P<latency>{_NUMBER}) \[(?P<latency_lo>{_NUMBER}), "
+                  rf"(?P<latency_hi>{_NUMBER})\] \| (?P<di>{_NUMBER}) \| (?P<spl>{_NUMBER}) \|")
+
 
 def peak_rss_mb() -> float:
     """Peak resident memory of this process in MB."""
@@ -71,18 +83,6 @@ def goal_distance(map_set: str, map_id: int) -> int:
     maze = maps.load(map_set, map_id)
     return min(maze.shortest_path_length(s, g) for s in maze.spawn_cells for g in maze.goal_cells)
 
-
-LEARNING = Path(__file__).parent / "results" / "learning"
-# learning_curve.py's title line: "# NAME: stage S (TASK), map ID of MAP_SET".
-_TITLE = re.compile(r"^# (?P<name>\S+): stage (?P<stage>\d) \((?P<task>\w+)\), "
-                    r"map (?P<map_id>\d+) of (?P<map_set>\S+)$")
-# Its table's rows: "| AGENT | STEPS | REWARD ± SD | GOALS | RATIO | LATENCY [LO, HI] | DI | SPL |",
-# "–" where a figure is undefined; a trained agent is "NavA3C+D1D2L seed S".
-_NUMBER = r"(?:-?[\d.]+|–)"
-_ROW = re.compile(rf"^\| (?P<agent>NavA3C\+D1D2L seed (?P<seed>\d+)|random|oracle \(privileged\)) \| "
-                  rf"(?P<steps>\d*) \| (?P<reward>{_NUMBER}) ± {_NUMBER} \| (?P<goals>{_NUMBER}) \| "
-                  rf"(?P<ratio>{_NUMBER}) \| (?P<latency>{_NUMBER}) \[(?P<latency_lo>{_NUMBER}), "
-                  rf"(?P<latency_hi>{_NUMBER})\] \| (?P<di>{_NUMBER}) \| (?P<spl>{_NUMBER}) \|")
 
 
 def _number(text: str) -> float:

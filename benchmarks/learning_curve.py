@@ -11,8 +11,7 @@ ratio.  Writes into ``benchmarks/results/learning/``: ``NAME_SEED_progress.csv``
 ``NAME_curve.png`` (episode reward and goals against agent steps, every seed, with the
 evaluations and the paper's number as lines) and ``NAME.md`` (the table, the median over seeds,
 the target check, each agent's goal-to-goal trips as :mod:`trip_lengths` counts them, and the
-commands).  Latency 1:>1 is the paper's ratio of means with a bootstrap
-95% interval over episodes.
+commands).  Latency 1:>1 is the paper's ratio of means with a bootstrap 95% interval over episodes.
 """
 
 from __future__ import annotations
@@ -29,6 +28,7 @@ import numpy as np
 import trip_lengths
 
 from mjnav import curves, evaluate, metrics, paper
+from mjnav.files import atomic_write_text
 from mjnav.train import A3CConfig
 
 OUT = Path(__file__).parent / "results" / "learning"
@@ -243,7 +243,7 @@ def main() -> None:
     target = f" --target {args.target[0]}={args.target[1]:g}" if args.target else ""
     lines += [f"python benchmarks/learning_curve.py {runs} --name {args.name} --episodes {args.episodes}{target}",
               "```", ""]
-    (OUT / f"{args.name}.md").write_text("\n".join(lines))
+    atomic_write_text(OUT / f"{args.name}.md", "\n".join(lines))
     print("\n".join(lines))
 
 
