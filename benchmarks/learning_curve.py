@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import trip_lengths
 
-from mjnav import curves, evaluate, metrics, paper
+from mjnav import curves, evaluate, paper
 from mjnav.files import atomic_write_text
 from mjnav.train import A3CConfig
 
@@ -40,19 +40,6 @@ STAGE_NUMBER = {"static_goal_static_spawn_static_map": 1, "static_goal_random_sp
 def _paper_row(task: str) -> dict | None:
     """The paper's NavA3C+D1D2L numbers for this stage: means over its ten static-map maps."""
     return paper.results()["stages"].get(task)
-
-
-def _latency_ci(records: list[dict], seed: int = 0) -> tuple[float, float, float]:
-    """The paper's Latency 1:>1 (ratio of means) and its bootstrap 95% interval over episodes."""
-    hits = [r["hit_steps"] for r in records]
-    value = metrics.latency_ratio_of_means(hits)
-    rng = np.random.default_rng(seed)
-    draws = [metrics.latency_ratio_of_means([hits[i] for i in rng.integers(len(hits), size=len(hits))])
-             for _ in range(1000)]
-    draws = [d for d in draws if math.isfinite(d)]
-    if not draws:
-        return value, math.nan, math.nan
-    return value, float(np.percentile(draws, 2.5)), float(np.percentile(draws, 97.5))
 
 
 # Settings the train command above spells out, or that do not change what is learned.
@@ -72,14 +59,11 @@ def _other_settings(cfg: A3CConfig) -> str:
 
 
 def _evaluate(agent: str, config: A3CConfig, episodes: int, workers: int, out: Path) -> dict:
-    """One agent's summary row, plus the latency interval, on the run's task with apples off."""
+    """One agent's summary row (latency 1:>1 with its interval included) on the run's task, apples off."""
     task = config.task.replace(apple_prob=0.0)
     (row,) = evaluate.evaluate(agent, task, task.map_set, task.map_ids[:1], episodes, out,
                                workers=workers)
-    records = evaluate.read_records(out / evaluate.EPISODES_FILE)
-    row = dict(row)
-    row["latency_rom"], row["latency_lo"], row["latency_hi"] = _latency_ci(records)
-    return row
+    return dict(row)
 
 
 def _plot(runs: list[Path], run_curves: list[curves.Curve], rows: dict[str, dict], name: str, paper_row: dict | None,
@@ -201,7 +185,7 @@ def main() -> None:
         ratio = float(r["goals"]) / float(rows["oracle"]["goals"])
         return (f"| {label} | {steps} | {_fmt(r['reward'], 1)} ± {_fmt(r['reward_std'], 1)} | "
                 f"{_fmt(r['goals'], 1)} | {_fmt(ratio)} | {_fmt(r['latency_rom'])} "
-                f"[{_fmt(r['latency_lo'])}, {_fmt(r['latency_hi'])}] | {_fmt(r['di'])} | {_fmt(r['spl'])} |")
+                f"[{_fmt(r['latency_rom_low'])}, {_fmt(r['latency_rom_high'])}] | {_fmt(r['di'])} | {_fmt(r['spl'])} |")
 
     for r in learned:
         lines.append(line(f"NavA3C+D1D2L seed {r['seed']}", r["trained_steps"], r))

@@ -49,7 +49,9 @@ Per-episode metrics (see :mod:`mjnav.metrics` for the definitions):
 
 A summary value is the mean over the episodes where the metric is defined (a latency needs two
 hits, a distance inefficiency one complete segment), with the sample std and that count ``_n``;
-``latency_rom`` is the paper's ratio of means (:func:`mjnav.metrics.latency_ratio_of_means`).
+``latency_rom`` is the paper's ratio of means (:func:`mjnav.metrics.latency_ratio_of_means`),
+``latency_rom_low`` and ``latency_rom_high`` its 95% bootstrap interval over the episodes
+(:func:`mjnav.metrics.latency_ratio_of_means_ci`).
 """
 
 from __future__ import annotations
@@ -95,7 +97,7 @@ FLOAT_DECIMALS = 6
 SUMMARY_COLUMNS = (
     "agent", "task", "map_set", "map_id", "episodes",
     "reward", "reward_std", "goals", "goals_std",
-    "latency", "latency_std", "latency_n", "latency_rom",
+    "latency", "latency_std", "latency_n", "latency_rom", "latency_rom_low", "latency_rom_high",
     "di", "di_std", "di_n", "di_manhattan", "di_manhattan_std",
     "spl", "spl_std",
     "shortest_path_rate", "shortest_path_rate_std", "shortest_path_rate_n",
@@ -380,7 +382,8 @@ def summarize_records(records: Iterable[dict]) -> list[dict]:
             row[name], row[f"{name}_std"] = s["mean"], s["std"]
             if f"{name}_n" in SUMMARY_COLUMNS:
                 row[f"{name}_n"] = s["n"]
-        row["latency_rom"] = metrics.latency_ratio_of_means([r["hit_steps"] for r in eps])
+        row["latency_rom"], row["latency_rom_low"], row["latency_rom_high"] = (
+            metrics.latency_ratio_of_means_ci([r["hit_steps"] for r in eps]))
         rows.append({c: row[c] for c in SUMMARY_COLUMNS})
     return rows
 
@@ -393,11 +396,17 @@ def format_summary(rows: Sequence[dict]) -> str:
             return "-"
         return f"{mean:.2f}" if std is None or math.isnan(std) else f"{mean:.2f}±{std:.2f}"
 
-    header = ("agent", "map", "n", "reward", "goals", "latency", "lat_rom", "DI", "DI_manh",
+    def with_ci(row, name):
+        low, high = row.get(f"{name}_low", math.nan), row.get(f"{name}_high", math.nan)
+        if pm(row, name) == "-" or low is None or math.isnan(low):
+            return pm(row, name)
+        return f"{row[name]:.2f} [{low:.2f}, {high:.2f}]"
+
+    header = ("agent", "map", "n", "reward", "goals", "latency", "lat_rom [95% CI]", "DI", "DI_manh",
               "SPL", "SPR")
     table = [header] + [(
         str(r["agent"]), str(r["map_id"]), str(r["episodes"]), pm(r, "reward"), pm(r, "goals"),
-        pm(r, "latency"), pm(r, "latency_rom"), pm(r, "di"), pm(r, "di_manhattan"), pm(r, "spl"),
+        pm(r, "latency"), with_ci(r, "latency_rom"), pm(r, "di"), pm(r, "di_manhattan"), pm(r, "spl"),
         pm(r, "shortest_path_rate")) for r in rows]
     widths = [max(len(line[i]) for line in table) for i in range(len(header))]
     return "\n".join("  ".join(cell.rjust(w) if i >= 2 else cell.ljust(w)

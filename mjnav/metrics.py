@@ -121,6 +121,37 @@ def latency_ratio_of_means(hit_steps_per_episode: Iterable[Sequence[int]]) -> fl
     return float(np.mean(firsts) / np.mean(intervals))
 
 
+def latency_ratio_of_means_ci(hit_steps_per_episode: Iterable[Sequence[int]], seed: int = 0,
+                              n_resamples: int = 1000) -> tuple[float, float, float]:
+    """:func:`latency_ratio_of_means` and its 95% percentile-bootstrap interval over episodes.
+
+    Each resample draws as many episodes as given, with replacement (``numpy``'s generator seeded
+    by ``seed``, so equal inputs and seeds give equal outputs); a resample without an episode of
+    two hits has no ratio and is dropped.  Returns ``(value, low, high)``, all ``nan`` when no
+    episode has two hits.
+    """
+    episodes = [_hit_array(steps, name=f"hit_steps_per_episode[{k}]")
+                for k, steps in enumerate(hit_steps_per_episode)]
+    value = latency_ratio_of_means(episodes)
+    if math.isnan(value):
+        return value, math.nan, math.nan
+    # Per episode: t1 and (tN - t1) / (N - 1) where N >= 2, else 0 and uncounted, so a resample's
+    # ratio of means is the ratio of its sums.
+    counted = np.array([t.size >= 2 for t in episodes])
+    firsts = np.array([t[0] if c else 0.0 for t, c in zip(episodes, counted)], dtype=float)
+    intervals = np.array([(t[-1] - t[0]) / (t.size - 1) if c else 0.0
+                          for t, c in zip(episodes, counted)])
+    n = len(episodes)
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(n, size=(n_resamples, n))
+    kept = counted[draws].any(axis=1)
+    if not kept.any():
+        return value, math.nan, math.nan
+    ratios = firsts[draws[kept]].sum(axis=1) / intervals[draws[kept]].sum(axis=1)
+    low, high = np.percentile(ratios, [2.5, 97.5])
+    return value, float(low), float(high)
+
+
 # ---- segments and distances ----
 
 

@@ -97,6 +97,8 @@ def test_summarize_records_known_values():
     assert row["latency"] == pytest.approx(1.75) and row["latency_n"] == 2
     assert row["latency_std"] == pytest.approx(np.std([0.5, 3.0], ddof=1))
     assert row["latency_rom"] == pytest.approx(np.mean([10, 30]) / np.mean([20, 10]))
+    # Resamples of the two episodes with returns (ratios 0.5 and 3) lie between those ratios.
+    assert 0.5 <= row["latency_rom_low"] <= row["latency_rom"] <= row["latency_rom_high"] <= 3.0
     assert row["di"] == pytest.approx(1.25) and row["di_n"] == 2
     assert row["di_manhattan"] == pytest.approx(2.0) and row["di_manhattan_std"] == 0.0
     assert row["spl"] == pytest.approx(0.5)

@@ -79,6 +79,28 @@ def test_latency_ratio_of_means_without_returns_is_nan():
     assert math.isnan(metrics.latency_ratio_of_means([[5], [], [7]]))
 
 
+def test_latency_ratio_of_means_ci_over_two_known_episodes():
+    # Episode A: t1 = 10, interval 20 (ratio 0.5); B: t1 = 30, interval 10 (ratio 3).  A resample
+    # of two is AA (ratio 0.5), AB or BA ((10 + 30) / (20 + 10)) or BB (3), a quarter of the draws
+    # at each end, so the 2.5th and 97.5th percentiles are the two ends.
+    value, low, high = metrics.latency_ratio_of_means_ci([[10, 30], [30, 40]])
+    assert value == pytest.approx(metrics.latency_ratio_of_means([[10, 30], [30, 40]]))
+    assert value == pytest.approx(20 / 15)
+    assert (low, high) == (pytest.approx(0.5), pytest.approx(3.0))
+
+
+def test_latency_ratio_of_means_ci_collapses_where_every_resample_agrees():
+    assert metrics.latency_ratio_of_means_ci([[10, 30]] * 5) == (pytest.approx(0.5),) * 3
+    # Episodes with fewer than two hits add nothing: resamples without episode 0 are dropped.
+    assert metrics.latency_ratio_of_means_ci([[10, 30], [5], []], seed=3) == (pytest.approx(0.5),) * 3
+
+
+def test_latency_ratio_of_means_ci_without_returns_is_nan_and_seeded():
+    assert all(math.isnan(v) for v in metrics.latency_ratio_of_means_ci([[5], [], [7]]))
+    episodes = [[10, 30], [30, 40], [12, 40, 60], [25, 31]]
+    assert metrics.latency_ratio_of_means_ci(episodes, seed=7) == metrics.latency_ratio_of_means_ci(episodes, seed=7)
+
+
 # ---- segments ----
 
 def test_segment_path_lengths_excludes_exploration_and_cut_segment():
