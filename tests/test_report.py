@@ -121,6 +121,11 @@ def test_numbers_come_from_summary_csv(results, written):
                 f"{'100' if r['agent'] == 'nav_a3c' else '– (not trained)'} | 2 | "
                 f"{float(r['reward']):.2f} ± {float(r['reward_std']):.2f} |")
         assert line in text
+    # ... and its latency 1:>1 with the bootstrap interval that evaluate() gave the row.
+    (oracle1,) = [r for r in stage1 if r["agent"] == "oracle"]
+    cell = (f"| {float(oracle1['latency_rom']):.2f} [{float(oracle1['latency_rom_low']):.2f}, "
+            f"{float(oracle1['latency_rom_high']):.2f}] |")
+    assert any(line.startswith("| 1 | 127 | oracle | 0 |") and cell in line for line in text.splitlines())
     # The per-variant table pools the oracle's episodes; one test map: its own mean and std.
     (oracle_off,) = [r for r in rows if r["study"] == "unseen" and r["agent"] == "oracle"
                      and r["random_textures"] == "False"]
@@ -213,6 +218,14 @@ def test_not_a_results_directory(tmp_path, capsys):
     assert cli.main(["report", str(tmp_path / "missing")]) == 2
     assert "is not a directory" in capsys.readouterr().err
     assert not (tmp_path / "report").exists()
+
+
+def test_latency_cell_with_and_without_its_interval():
+    from mjnav.report.tables import fmt_ci
+
+    assert fmt_ci(1.1285, 0.9345, 1.3332) == "1.13 [0.93, 1.33]"
+    assert fmt_ci(1.0, None, None) == "1.00"  # A row written before rows had the interval.
+    assert fmt_ci(float("nan"), 0.5, 1.5) == "–"
 
 
 def test_pooled_statistics():

@@ -13,7 +13,7 @@ from mjnav.files import atomic_write_text
 from mjnav.report.figures import (FIG_STAGES, FIG_TRAINING, FIG_UNSEEN, STRIP_SCALE, figure_stages,
                                   figure_strip, figure_training, figure_unseen)
 from mjnav.report.results import Results, load_results
-from mjnav.report.tables import (PAPER_AGENT, PAPER_VARIANT, agent_order, episodes_label, fmt,
+from mjnav.report.tables import (PAPER_AGENT, PAPER_VARIANT, agent_order, episodes_label, fmt, fmt_ci,
                                  fmt_pm, group_by, map_mean, map_median, md_table, model_label,
                                  pooled, steps_label, variant_label, variant_of)
 
@@ -127,13 +127,14 @@ def _section_stages(res: Results, out: Path, figures: list[str]) -> list[str]:
                         key=lambda r: (r["map_id"], order.index(r["agent"]), r["seed"])):
             per_map.append([stage, r["map_id"], r["agent"], r["seed"], steps_label([r]),
                             r["episodes"], fmt_pm(r["reward"], r["reward_std"]),
-                            fmt_pm(r["goals"], r["goals_std"]), fmt(r["latency_rom"]),
+                            fmt_pm(r["goals"], r["goals_std"]),
+                            fmt_ci(r["latency_rom"], r.get("latency_rom_low"), r.get("latency_rom_high")),
                             fmt_pm(r["di"], r["di_std"]),
                             fmt_pm(r["di_manhattan"], r["di_manhattan_std"]),
                             fmt_pm(r["spl"], r["spl_std"])])
     lines += ["Per map (the bars of Figure 4):", "",
               md_table(("Stage", "Map", "Agent", "Seed", "Train steps", "Episodes", "Reward",
-                        "Goals", "Latency 1:>1", "DI", "DI (Manhattan)", "SPL"), per_map), ""]
+                        "Goals", "Latency 1:>1 [95% CI]", "DI", "DI (Manhattan)", "SPL"), per_map), ""]
     figure_stages(rows, by_stage, ref, out / FIG_STAGES)
     figures.append(FIG_STAGES)
     lines += [f"![Figure 4: per map and stage]({FIG_STAGES})", "",

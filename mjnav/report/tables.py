@@ -75,6 +75,14 @@ def fmt_pm(mean: float, std: float) -> str:
     return fmt(mean) + (f" ± {fmt(std)}" if is_finite(std) else "")
 
 
+def fmt_ci(value: float, low: float | None, high: float | None) -> str:
+    """``value [low, high]``, or ``value`` alone where the interval is missing (rows written before
+    evaluate() gave one) or undefined; "–" where ``value`` is."""
+    if not is_finite(value):
+        return "–"
+    return fmt(value) + (f" [{fmt(low)}, {fmt(high)}]" if is_finite(low) and is_finite(high) else "")
+
+
 def md_table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
     """A GitHub-flavoured markdown table (cells are str()-ed; "|" escaped)."""
     cell = lambda v: str(v).replace("|", "\\|")  # noqa: E731
