@@ -118,13 +118,18 @@ def _target(text: str) -> tuple[str, float]:
 
 
 def _window_table(run_curves: list[curves.Curve], configs: list[A3CConfig], metric: str = "goals",
-                  windows: int = 10) -> list[str]:
-    """Markdown rows: each run's training ``metric`` per episode over each tenth of its steps."""
+                  windows: int = 10, per: str | None = None) -> list[str]:
+    """Markdown rows: each run's training ``metric`` per episode over each tenth of its steps;
+    with ``per``, that mean over the mean of ``per`` in the same tenth (e.g. new cells per goal)."""
     spans = [c.window_means(metric, windows) for c in run_curves]
     lines = ["| steps | " + " | ".join(f"{a / 1e6:.1f}-{b / 1e6:.1f}M" for a, b, _ in spans[0]) + " |",
              "|---|" + "---|" * len(spans[0])]
-    for cfg, run_spans in zip(configs, spans):
-        lines.append(f"| seed {cfg.seed} | " + " | ".join(_fmt(m, 1) for _, _, m in run_spans) + " |")
+    for cfg, curve, run_spans in zip(configs, run_curves, spans):
+        values = [m for _, _, m in run_spans]
+        if per is not None:
+            values = [m / d if d > 0 else math.nan
+                      for m, (_, _, d) in zip(values, curve.window_means(per, windows))]
+        lines.append(f"| seed {cfg.seed} | " + " | ".join(_fmt(v, 1) for v in values) + " |")
     return lines
 
 
@@ -214,6 +219,9 @@ def main() -> None:
     if all(np.isfinite(c.novel_cells).any() for c in run_curves):
         lines += ["", "Training steps into a cell new to the trip (what the novelty bonus pays), per "
                       "episode, over the same tenths:", "", *_window_table(run_curves, configs, "novel_cells")]
+        lines += ["", "The same per goal (the two tables above divided; with a static goal, near the "
+                      "spawn-to-goal path's cells once the way is learned):", "",
+                  *_window_table(run_curves, configs, "novel_cells", per="goals")]
     runs = " ".join(str(r) for r in args.runs)
     lines += ["", "Regenerate:", "", "```bash"]
     for run, cfg in zip(args.runs, configs):
