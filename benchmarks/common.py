@@ -121,6 +121,17 @@ def add_setting_option(parser: argparse.ArgumentParser, required: bool = False) 
                         help="a labelled series: LABEL then its tables' names; give it once per setting")
 
 
+def setting_words(settings: list[list[str]]) -> list[str]:
+    """The ``--setting "LABEL" TABLE ...`` words that give ``settings`` back, for a table's command."""
+    return [f'--setting "{label}" ' + " ".join(tables) for label, *tables in settings]
+
+
+def fmt(x, digits: int = 2) -> str:
+    """A number for a table: ``digits`` decimals, "–" where it is not finite."""
+    x = float(x)
+    return "–" if not math.isfinite(x) else f"{x:.{digits}f}"
+
+
 def check_settings(parser: argparse.ArgumentParser, settings: list[list[str]]) -> None:
     """Ends the program with a usage error if a ``--setting`` lacks a label or a table."""
     if any(len(group) < 2 for group in settings):

@@ -24,7 +24,15 @@ import math
 import statistics
 from pathlib import Path
 
-from common import LEARNING, add_setting_option, check_settings, read_table, save_figure
+from common import (
+    LEARNING,
+    add_setting_option,
+    check_settings,
+    fmt,
+    read_table,
+    save_figure,
+    setting_words,
+)
 
 from mjnav import paper
 from mjnav.files import atomic_write_text
@@ -58,10 +66,6 @@ def read_settings(settings: list[list[str]]) -> list[dict]:
     return rows
 
 
-def _fmt(x: float, digits: int = 2) -> str:
-    return "–" if not math.isfinite(x) else f"{x:.{digits}f}"
-
-
 def _markdown(rows: list[dict], name: str, references: dict, command: str) -> str:
     r0 = rows[0]
     title = (f"# {name}: latency 1:>1 on stage {r0['stage']} ({r0['task']}), map {r0['map_id']} of "
@@ -75,11 +79,11 @@ def _markdown(rows: list[dict], name: str, references: dict, command: str) -> st
              "|---" * 9 + "|"]
     order = list(dict.fromkeys(r["setting"] for r in rows))  # As the command gave them.
     for r in sorted(rows, key=lambda r: (order.index(r["setting"]), r["steps"], r["seed"])):
-        lines.append(f"| {r['setting']} | {r['steps'] / 1e6:.1f}M | {r['seed']} | {_fmt(r['goals'], 1)} | "
-                     f"{_fmt(r['ratio'])} | {_fmt(r['latency'])} [{_fmt(r['latency_lo'])}, "
-                     f"{_fmt(r['latency_hi'])}] | {_fmt(r['di'])} | {_fmt(r['spl'])} | "
+        lines.append(f"| {r['setting']} | {r['steps'] / 1e6:.1f}M | {r['seed']} | {fmt(r['goals'], 1)} | "
+                     f"{fmt(r['ratio'])} | {fmt(r['latency'])} [{fmt(r['latency_lo'])}, "
+                     f"{fmt(r['latency_hi'])}] | {fmt(r['di'])} | {fmt(r['spl'])} | "
                      f"[{r['table']}]({r['table']}.md) |")
-    lines += ["", "For comparison: " + "; ".join(f"{k} {_fmt(v)}" for k, v in references.items()) + ".",
+    lines += ["", "For comparison: " + "; ".join(f"{k} {fmt(v)}" for k, v in references.items()) + ".",
               "", "Regenerate:", "", "```bash", command, "```", ""]
     return "\n".join(lines)
 
@@ -143,14 +147,14 @@ def main() -> None:
                   "explorer (maps, then plans)": explorer_latency(r0["task"], r0["map_set"], r0["map_id"]),
                   "oracle (median over the tables)": statistics.median(r["oracle"]["latency"] for r in rows)}
     command = " ".join(["python benchmarks/latency_summary.py",
-                        *(f'--setting "{label}" ' + " ".join(names) for label, *names in args.setting),
+                        *setting_words(args.setting),
                         f"--name {args.name}"])
     md = LEARNING / f"{args.name}.md"
     atomic_write_text(md, _markdown(rows, args.name, references, command))
     _plot(rows, references, LEARNING / f"{args.name}.png")
     for r in rows:
-        print(f"{r['setting']:<24} {r['steps'] / 1e6:.1f}M seed {r['seed']}  latency {_fmt(r['latency'])} "
-              f"[{_fmt(r['latency_lo'])}, {_fmt(r['latency_hi'])}]  goals / oracle {_fmt(r['ratio'])}")
+        print(f"{r['setting']:<24} {r['steps'] / 1e6:.1f}M seed {r['seed']}  latency {fmt(r['latency'])} "
+              f"[{fmt(r['latency_lo'])}, {fmt(r['latency_hi'])}]  goals / oracle {fmt(r['ratio'])}")
     print(f"wrote {md} and {md.with_suffix('.png')}")
 
 

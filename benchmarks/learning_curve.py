@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import trip_lengths
+from common import fmt
 
 from mjnav import curves, evaluate, paper
 from mjnav.files import atomic_write_text
@@ -129,13 +130,8 @@ def _window_table(run_curves: list[curves.Curve], configs: list[A3CConfig], metr
         if per is not None:
             values = [m / d if d > 0 else math.nan
                       for m, (_, _, d) in zip(values, curve.window_means(per, windows))]
-        lines.append(f"| seed {cfg.seed} | " + " | ".join(_fmt(v, 1) for v in values) + " |")
+        lines.append(f"| seed {cfg.seed} | " + " | ".join(fmt(v, 1) for v in values) + " |")
     return lines
-
-
-def _fmt(x, digits=2) -> str:
-    x = float(x)
-    return "–" if not math.isfinite(x) else f"{x:.{digits}f}"
 
 
 def main() -> None:
@@ -188,9 +184,9 @@ def main() -> None:
 
     def line(label, steps, r):
         ratio = float(r["goals"]) / float(rows["oracle"]["goals"])
-        return (f"| {label} | {steps} | {_fmt(r['reward'], 1)} ± {_fmt(r['reward_std'], 1)} | "
-                f"{_fmt(r['goals'], 1)} | {_fmt(ratio)} | {_fmt(r['latency_rom'])} "
-                f"[{_fmt(r['latency_rom_low'])}, {_fmt(r['latency_rom_high'])}] | {_fmt(r['di'])} | {_fmt(r['spl'])} |")
+        return (f"| {label} | {steps} | {fmt(r['reward'], 1)} ± {fmt(r['reward_std'], 1)} | "
+                f"{fmt(r['goals'], 1)} | {fmt(ratio)} | {fmt(r['latency_rom'])} "
+                f"[{fmt(r['latency_rom_low'])}, {fmt(r['latency_rom_high'])}] | {fmt(r['di'])} | {fmt(r['spl'])} |")
 
     for r in learned:
         lines.append(line(f"NavA3C+D1D2L seed {r['seed']}", r["trained_steps"], r))

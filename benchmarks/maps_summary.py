@@ -28,6 +28,7 @@ from common import (
     goal_distance,
     read_table,
     save_figure,
+    setting_words,
 )
 
 from mjnav.files import atomic_write_text
@@ -135,7 +136,7 @@ def main() -> None:
         parser.error(str(exc))
     rows.sort(key=lambda r: (r["path_cells"], int(r["map_id"]), r["steps"], r["setting"]))
     words = ["python benchmarks/maps_summary.py", *args.tables]
-    words += [f'--setting "{label}" ' + " ".join(tables) for label, *tables in args.setting]
+    words += setting_words(args.setting)
     words.append(f"--name {args.name}")
     if args.title != parser.get_default("title"):
         words.append(f'--title "{args.title}"')

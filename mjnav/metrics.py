@@ -103,6 +103,18 @@ def return_times(hit_steps: Sequence[int]) -> np.ndarray:
     return np.diff(_hit_array(hit_steps))
 
 
+def _first_and_later_trips(hit_steps_per_episode: Iterable[Sequence[int]]):
+    """Per episode: ``t1`` and the mean later trip ``(tN - t1) / (N - 1)``, and whether it has
+    ``N >= 2`` hits (else both are 0), as three arrays over the episodes."""
+    episodes = [_hit_array(steps, name=f"hit_steps_per_episode[{k}]")
+                for k, steps in enumerate(hit_steps_per_episode)]
+    counted = np.array([t.size >= 2 for t in episodes], dtype=bool)
+    firsts = np.array([t[0] if c else 0.0 for t, c in zip(episodes, counted)], dtype=float)
+    later = np.array([(t[-1] - t[0]) / (t.size - 1) if c else 0.0
+                      for t, c in zip(episodes, counted)], dtype=float)
+    return firsts, later, counted
+
+
 def latency_ratio_of_means(hit_steps_per_episode: Iterable[Sequence[int]]) -> float:
     """The paper's aggregate latency: mean first-hit time over the mean later inter-hit time.
 
@@ -110,15 +122,10 @@ def latency_ratio_of_means(hit_steps_per_episode: Iterable[Sequence[int]]) -> fl
     ``mean(t1) / mean((tN - t1) / (N - 1))``, a ratio of means rather than the mean of the
     per-episode :func:`latency_ratio`.  ``nan`` when no episode has two hits.
     """
-    firsts, intervals = [], []
-    for k, steps in enumerate(hit_steps_per_episode):
-        t = _hit_array(steps, name=f"hit_steps_per_episode[{k}]")
-        if t.size >= 2:
-            firsts.append(t[0])
-            intervals.append((t[-1] - t[0]) / (t.size - 1))
-    if not firsts:
+    firsts, later, counted = _first_and_later_trips(hit_steps_per_episode)
+    if not counted.any():
         return math.nan
-    return float(np.mean(firsts) / np.mean(intervals))
+    return float(firsts[counted].mean() / later[counted].mean())
 
 
 def latency_ratio_of_means_ci(hit_steps_per_episode: Iterable[Sequence[int]], seed: int = 0,
@@ -130,25 +137,17 @@ def latency_ratio_of_means_ci(hit_steps_per_episode: Iterable[Sequence[int]], se
     two hits has no ratio and is dropped.  Returns ``(value, low, high)``, all ``nan`` when no
     episode has two hits.
     """
-    episodes = [_hit_array(steps, name=f"hit_steps_per_episode[{k}]")
-                for k, steps in enumerate(hit_steps_per_episode)]
-    value = latency_ratio_of_means(episodes)
-    if math.isnan(value):
-        return value, math.nan, math.nan
-    # Per episode: t1 and (tN - t1) / (N - 1) where N >= 2, else 0 and uncounted, so a resample's
-    # ratio of means is the ratio of its sums.
-    counted = np.array([t.size >= 2 for t in episodes])
-    firsts = np.array([t[0] if c else 0.0 for t, c in zip(episodes, counted)], dtype=float)
-    intervals = np.array([(t[-1] - t[0]) / (t.size - 1) if c else 0.0
-                          for t, c in zip(episodes, counted)])
-    n = len(episodes)
+    firsts, later, counted = _first_and_later_trips(hit_steps_per_episode)
+    if not counted.any():
+        return math.nan, math.nan, math.nan
+    value = float(firsts[counted].mean() / later[counted].mean())
+    # Uncounted episodes hold 0 in both arrays, so a resample's ratio of means is that of its sums.
     rng = np.random.default_rng(seed)
-    draws = rng.integers(n, size=(n_resamples, n))
-    kept = counted[draws].any(axis=1)
-    if not kept.any():
+    draws = rng.integers(len(counted), size=(n_resamples, len(counted)))
+    draws = draws[counted[draws].any(axis=1)]
+    if not len(draws):
         return value, math.nan, math.nan
-    ratios = firsts[draws[kept]].sum(axis=1) / intervals[draws[kept]].sum(axis=1)
-    low, high = np.percentile(ratios, [2.5, 97.5])
+    low, high = np.percentile(firsts[draws].sum(axis=1) / later[draws].sum(axis=1), [2.5, 97.5])
     return value, float(low), float(high)
 
 
