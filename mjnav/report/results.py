@@ -25,9 +25,11 @@ class Results:
     strips: list[dict]          # attention.json's strips (checkpoint relative to root).
 
     def study_rows(self, study: str) -> list[dict]:
+        """The finished trials' rows of one study."""
         return [r for r in self.rows if r["study"] == study]
 
     def trials_of(self, study: str) -> list:
+        """The grid's trials that belong to one study, finished or not."""
         return [t for t in self.trials if study in t.studies]
 
 

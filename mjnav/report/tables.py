@@ -54,6 +54,7 @@ def map_mean(rows: Sequence[dict], metric: str) -> float:
 
 
 def map_median(rows: Sequence[dict], metric: str) -> float:
+    """The median over rows (maps) of a metric's finite values (nan if none)."""
     values = [r[metric] for r in rows if is_finite(r.get(metric))]
     return statistics.median(values) if values else math.nan
 
@@ -70,6 +71,8 @@ def fmt(value, digits: int = 2) -> str:
 
 
 def fmt_pm(mean: float, std: float) -> str:
+    """``mean ± std`` for a table; the mean alone where std is not finite, "–" where the mean is
+    not."""
     if not is_finite(mean):
         return "–"
     return fmt(mean) + (f" ± {fmt(std)}" if is_finite(std) else "")
